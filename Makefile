@@ -1,0 +1,33 @@
+# Set-up is two commands: `make demo` (venv, install, main job) and `make test`.
+VENV   ?= .venv
+PYTHON ?= python3
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+OUT    ?= results
+
+.PHONY: demo test lint format clean venv
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# The main job on the embedded default: the polar of the paper's boat.
+demo: $(STAMP)
+	$(VENV)/bin/sailverify polar --wind-speed 1 --out $(OUT)/polar/polar.csv --plot $(OUT)/polar/polar.png
+
+test: $(STAMP)
+	$(PY) -m pytest -q -n 2
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache

@@ -1,0 +1,281 @@
+"""The on-board controller (paper, section 3.1.2), GPS and compass only, as a pure function.
+
+One call is one control tick. Its inputs are the sensor `Readings`, the mission's lookup
+table and the controller parameters; there is no wind anywhere in its signature. Per tick:
+
+1. Site: the reference point nearest the GPS fix (this is the Voronoi cell; no polygon
+   test). Ties go to the lower index. Before the first fix there is no site (-1): the
+   rudder stays at 0 and the sheet at the power-up trim.
+2. On a site change: heading index back to 0, the sail search restarts, the course check
+   restarts (grace period, new checkpoint).
+3. Course check (remark 3.5). ``check_t`` counts GPS time since the last heading change,
+   starting at ``-check_grace``: when it reaches 0 the checkpoint is the current fix; every
+   ``check_window`` after that the course over ground from the checkpoint to the current
+   fix must be within ``check_tol`` of the target heading. If not, the next heading of the
+   site is taken (after the last, the first again). Either way the checkpoint moves to the
+   current fix.
+4. Sail (section 3.2), without knowing the wind. After any heading change the search is in
+   phase WAIT: it holds the trim it had (``best_sheet``; half-way between ``sheet_min`` and
+   ``sheet_max`` at power-up) while the rudder turns the boat, until the compass is within
+   ``sail_on_course`` of the target at a GPS fix. (Without this wait the sweep would measure
+   the turn, not the sheet: a departure from the paper's text, which leaves it open.) Then a
+   sequence of trials: a trial holds one sheet value for ``sail_settle`` seconds (the boat's
+   speed settles; the hull's time constant is p9/p2 = 10 s), then measures the GPS velocity
+   along the target heading over the next ``sail_dwell`` seconds. Phase SWEEP tries
+   ``sweep_n`` evenly spaced sheet values from ``sheet_min`` to ``sheet_max`` and keeps the
+   best. Then hill climbing: phase TRY holds best +- ``climb_delta``; a faster trial becomes
+   the new best (same direction again), a slower one flips the direction and goes to phase
+   REF, which re-measures the best sheet so that the comparison never uses a stale speed
+   (the wind changes), and back to TRY.
+5. Rudder: proportional on the wrapped heading error ``e = target - compass``,
+   ``u1 = -clip(rudder_gain * e, -rudder_max, rudder_max)`` (a positive rudder turns the
+   boat clockwise in the paper's model); beyond +-90 degrees of error, full lock toward the
+   target.
+
+Sensor faults (what we chose):
+
+* No GPS fix: the site, the course check and the sail search hold. Their timers
+  (``check_t``, ``trial_t``) pause, so a window or a trial always spans the stated amount of
+  time *with* GPS. The speed of a trial is the displacement between two fixes divided by
+  the real time between them (``mark_age`` always runs), so an outage inside a trial does
+  not bias it. The commands keep being issued (the sheet stays where the search has it).
+* No compass: the rudder holds its last command; everything else goes on.
+
+All timers are in seconds, all angles in radians (math convention), positions in metres.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from model.angles import deg_to_rad, wrap_pi
+
+WAIT, SWEEP, TRY, REF = 0, 1, 2, 3  # sail search phases
+NO_SITE = -1
+
+
+class Lookup(NamedTuple):
+    """The mission's table, compiled offline: reference points and ordered headings."""
+
+    points: jnp.ndarray  # [S, 2] reference points (m, local ENU)
+    headings: jnp.ndarray  # [S, H] headings (rad, math convention), padded past counts
+    counts: jnp.ndarray  # [S] int32: number of headings of each site (>= 2)
+
+
+class ControllerParams(NamedTuple):
+    """Every number of the on-board controller, with its default and unit."""
+
+    rudder_gain: float = 1.0  # proportional gain (rad of rudder per rad of heading error)
+    rudder_max: float = math.pi / 4  # rudder saturation (rad); past 45 deg the rudder loses torque
+    sheet_min: float = 0.0  # smallest mainsheet length tried (rad of sail angle)
+    sheet_max: float = math.pi / 3  # largest mainsheet length tried (rad); see below
+    sweep_n: int = 7  # sheet values of the global sweep (>= 2), evenly spaced
+    climb_delta: float = 0.05  # hill-climbing step (rad)
+    sail_on_course: float = deg_to_rad(20.0)  # heading error below which the sweep starts (rad)
+    sail_settle: float = 5.0  # time a new sheet value settles before measuring (s, >= 0)
+    sail_dwell: float = 10.0  # time the speed is measured over (s, > 0)
+    check_grace: float = 120.0  # GPS time after a heading change before the check starts (s)
+    check_window: float = 30.0  # observation window of the course check (s, > 0)
+    check_tol: float = deg_to_rad(40.0)  # half-width of the tolerance zone (rad)
+
+
+class ControllerState(NamedTuple):
+    """Everything the controller remembers between ticks."""
+
+    site: jnp.ndarray  # int32, current site (NO_SITE before the first fix)
+    heading_idx: jnp.ndarray  # int32, index into the site's heading list
+    phase: jnp.ndarray  # int32, WAIT | SWEEP | TRY | REF
+    sweep_idx: jnp.ndarray  # int32, sheet value being tried in SWEEP
+    climb_dir: jnp.ndarray  # +1.0 or -1.0, direction of the next TRY
+    best_sheet: jnp.ndarray  # best sheet found so far (rad)
+    best_speed: jnp.ndarray  # its measured speed along the target (m/s); -inf = none yet
+    trial_t: jnp.ndarray  # GPS time into the current trial (s)
+    mark_x: jnp.ndarray  # fix at the start of the speed measurement (m)
+    mark_y: jnp.ndarray
+    mark_age: jnp.ndarray  # real time since that fix (s)
+    check_t: jnp.ndarray  # GPS time of the course check (s); < 0 during the grace period
+    check_x: jnp.ndarray  # course checkpoint (m)
+    check_y: jnp.ndarray
+    rudder: jnp.ndarray  # last rudder command (rad), held without compass
+
+
+class Commands(NamedTuple):
+    rudder: jnp.ndarray  # u1 (rad)
+    sheet: jnp.ndarray  # u2 (rad)
+
+
+class ControllerOutput(NamedTuple):
+    """Commands plus what the engine records (events are this tick's, as bools)."""
+
+    commands: Commands
+    target: jnp.ndarray  # target heading (rad, math convention); 0 before the first fix
+    site_changed: jnp.ndarray  # bool
+    heading_switched: jnp.ndarray  # bool: the course check failed and the next heading was taken
+    sweep_started: jnp.ndarray  # bool: the sail search restarted
+
+
+def controller_init(like, cp: ControllerParams) -> ControllerState:
+    """State before the first tick. ``like`` (a float array) gives shape and dtype."""
+    zero = jnp.zeros_like(like)
+    izero = jnp.zeros(jnp.shape(like), dtype=jnp.int32)
+    return ControllerState(
+        site=izero + NO_SITE,
+        heading_idx=izero,
+        phase=izero + WAIT,
+        sweep_idx=izero,
+        climb_dir=zero + 1.0,
+        best_sheet=zero + 0.5 * (cp.sheet_min + cp.sheet_max),
+        best_speed=zero - jnp.inf,
+        trial_t=zero,
+        mark_x=zero,
+        mark_y=zero,
+        mark_age=zero,
+        check_t=zero - cp.check_grace,
+        check_x=zero,
+        check_y=zero,
+        rudder=zero,
+    )
+
+
+def nearest_site(x, y, points):
+    """Index of the reference point nearest (x, y): the Voronoi cell it lies in."""
+    d2 = (points[:, 0] - x) ** 2 + (points[:, 1] - y) ** 2
+    return jnp.argmin(d2).astype(jnp.int32)
+
+
+def sheet_command(cs: ControllerState, cp: ControllerParams):
+    """The sheet the search holds in its current phase (rad)."""
+    step = (cp.sheet_max - cp.sheet_min) / (cp.sweep_n - 1)
+    sweep = cp.sheet_min + step * cs.sweep_idx
+    trial = jnp.clip(cs.best_sheet + cs.climb_dir * cp.climb_delta, cp.sheet_min, cp.sheet_max)
+    return jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))
+
+
+def rudder_law(e, cp: ControllerParams):
+    """Rudder (rad) for a heading error e = wrap(target - compass) (rad): saturated
+    proportional, full lock toward the target past 90 degrees."""
+    prop = -jnp.clip(cp.rudder_gain * e, -cp.rudder_max, cp.rudder_max)
+    lock = jnp.where(e >= 0.0, -cp.rudder_max, cp.rudder_max)
+    return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
+
+
+def _sail_search(cs: ControllerState, fix, gx, gy, target, on_course, restart, cp, dt):
+    """Advance the sail search by one tick. Returns the updated search fields as a dict."""
+    waiting = cs.phase == WAIT
+    start = waiting & fix & on_course  # on course at last: the sweep begins at this fix
+    trial_t = jnp.where(fix & ~waiting, cs.trial_t + dt, cs.trial_t)
+    mark_age = cs.mark_age + dt
+    settled = fix & ~waiting & (cs.trial_t < cp.sail_settle) & (trial_t >= cp.sail_settle)
+    mark_x = jnp.where(settled, gx, cs.mark_x)
+    mark_y = jnp.where(settled, gy, cs.mark_y)
+    mark_age = jnp.where(settled, 0.0, mark_age)
+
+    done = fix & ~waiting & (trial_t >= cp.sail_settle + cp.sail_dwell)
+    speed = ((gx - mark_x) * jnp.cos(target) + (gy - mark_y) * jnp.sin(target)) / jnp.maximum(
+        mark_age, dt
+    )
+    held = sheet_command(cs, cp)
+    better = speed > cs.best_speed
+    in_sweep, in_try = cs.phase == SWEEP, cs.phase == TRY
+    sweep_idx = cs.sweep_idx + jnp.where(in_sweep, 1, 0)
+    keep = (in_sweep | in_try) & better  # the trial beats the best: it becomes the best
+    phase_next = jnp.where(
+        in_sweep,
+        jnp.where(sweep_idx >= cp.sweep_n, TRY, SWEEP),
+        jnp.where(in_try & ~better, REF, TRY),
+    )
+    climb_dir = jnp.where(in_try & ~better, -cs.climb_dir, cs.climb_dir)
+    # A finished trial starts the next one at once, measuring from this fix; so does the
+    # end of the wait.
+    next_trial = done | start
+
+    new = dict(
+        phase=jnp.where(start, SWEEP, jnp.where(done, phase_next, cs.phase)),
+        sweep_idx=jnp.where(done & in_sweep, sweep_idx, cs.sweep_idx),
+        climb_dir=jnp.where(done, climb_dir, cs.climb_dir),
+        best_sheet=jnp.where(done & keep, held, cs.best_sheet),
+        best_speed=jnp.where(done & (keep | (cs.phase == REF)), speed, cs.best_speed),
+        trial_t=jnp.where(next_trial, 0.0, trial_t),
+        mark_x=jnp.where(next_trial, gx, mark_x),
+        mark_y=jnp.where(next_trial, gy, mark_y),
+        mark_age=jnp.where(next_trial, 0.0, mark_age),
+    )
+    # A heading change restarts the search: wait for the boat to come on course, holding
+    # the trim it had (best_sheet is kept), then sweep.
+    reset = dict(
+        phase=WAIT,
+        sweep_idx=0,
+        climb_dir=1.0,
+        best_sheet=cs.best_sheet,
+        best_speed=-jnp.inf,
+        trial_t=0.0,
+        mark_x=gx,
+        mark_y=gy,
+        mark_age=0.0,
+    )
+    return {k: jnp.where(restart, reset[k], v).astype(v.dtype) for k, v in new.items()}
+
+
+def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams, dt):
+    """One control tick of dt seconds. ``r`` is the sensors' `Readings`.
+
+    Returns ``(ControllerState, ControllerOutput)``.
+    """
+    fix = r.gps_ok
+    gx, gy = r.gps_x, r.gps_y
+
+    # 1-2. Site lookup.
+    site = jnp.where(fix, nearest_site(gx, gy, lookup.points), cs.site)
+    site_changed = site != cs.site
+    at = jnp.maximum(site, 0)
+    count = lookup.counts[at]
+
+    # 3. Course check on the heading held so far (at the site held so far).
+    old_target = lookup.headings[jnp.maximum(cs.site, 0), cs.heading_idx]
+    check_t = jnp.where(fix, cs.check_t + dt, cs.check_t)
+    grace_over = fix & (cs.check_t < 0.0) & (check_t >= 0.0)
+    due = fix & (check_t >= cp.check_window)
+    cog = jnp.arctan2(gy - cs.check_y, gx - cs.check_x)
+    missed = jnp.abs(wrap_pi(cog - old_target)) > cp.check_tol
+    switched = due & missed & ~site_changed
+    heading_idx = jnp.where(
+        site_changed, 0, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
+    ).astype(jnp.int32)
+    restart = site_changed | switched
+    check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))
+    # With no grace period the checkpoint is the fix at the heading change itself.
+    move_check = restart | grace_over | due
+    check_x = jnp.where(move_check, gx, cs.check_x)
+    check_y = jnp.where(move_check, gy, cs.check_y)
+
+    # 4. Sail search toward the (possibly new) target.
+    target = jnp.where(site >= 0, lookup.headings[at, heading_idx], 0.0).astype(gx.dtype)
+    error = wrap_pi(target - r.compass)
+    on_course = r.compass_ok & (jnp.abs(error) <= cp.sail_on_course)
+    search = _sail_search(cs, fix, gx, gy, target, on_course, restart, cp, dt)
+
+    # 5. Rudder.
+    rudder = jnp.where(r.compass_ok & (site >= 0), rudder_law(error, cp), cs.rudder).astype(
+        cs.rudder.dtype
+    )
+
+    new = cs._replace(
+        site=site.astype(jnp.int32),
+        heading_idx=heading_idx,
+        check_t=check_t.astype(cs.check_t.dtype),
+        check_x=check_x,
+        check_y=check_y,
+        rudder=rudder,
+        **search,
+    )
+    out = ControllerOutput(
+        commands=Commands(rudder=rudder, sheet=sheet_command(new, cp)),
+        target=target,
+        site_changed=site_changed,
+        heading_switched=switched,
+        sweep_started=restart,
+    )
+    return new, out

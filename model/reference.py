@@ -1,0 +1,279 @@
+"""Scalar reference: one full step (wind, sensors, controller, dynamics) in plain Python.
+
+Written from the paper (section 2.3 for the boat, 3.1.2 and 3.2 for the controller) and
+from the controller's specification in `model.controller`'s docstring, with floats,
+``math`` and ``if`` statements, and without importing any of the JAX code, so that the
+tests compare two independent implementations. It is slow on purpose: clarity first.
+
+State and parameters are plain dicts with the same field names as the JAX pytrees; the
+noise of a step is a dict of floats. Angles are radians, math convention.
+"""
+
+from __future__ import annotations
+
+import math
+
+WAIT, SWEEP, TRY, REF = 0, 1, 2, 3
+
+
+def _wrap(a):
+    """Angle to [-pi, pi)."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a < 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+# --- boat (section 2.3) -----------------------------------------------------------------
+
+
+def boat_derivatives(s, u1, u2, a, psi, wave, p):
+    """Paper's equations; returns dict of d/dt of x, y, theta, v, omega."""
+    theta, v, omega = s["theta"], s["v"], s["omega"]
+    gamma = math.cos(theta - psi) + math.cos(u2)
+    if gamma <= 0.0:
+        # Slack: the sail lies in the wind (delta_s = pi - theta + psi) and pulls nothing.
+        delta_s = math.pi - theta + psi
+        f_s = 0.0
+    else:
+        side = 1.0 if math.sin(theta - psi) >= 0.0 else -1.0  # sign(0) taken as +1
+        delta_s = side * u2
+        f_s = p["p4"] * a * math.sin(theta - psi + delta_s)
+    f_r = p["p5"] * v * math.sin(u1)
+    return {
+        "x": v * math.cos(theta) + p["p1"] * a * math.cos(psi),
+        "y": v * math.sin(theta) + p["p1"] * a * math.sin(psi),
+        "theta": omega,
+        "v": (f_s * math.sin(delta_s) - f_r * math.sin(u1) - p["p2"] * v) / p["p9"],
+        "omega": (
+            f_s * (p["p6"] - p["p7"] * math.cos(delta_s))
+            - p["p8"] * f_r * math.cos(u1)
+            - p["p3"] * omega
+            + p["p11"] * wave
+        )
+        / p["p10"],
+    }
+
+
+def boat_step(s, u1, u2, a, psi, wave, p, dt):
+    d = boat_derivatives(s, u1, u2, a, psi, wave, p)
+    out = {k: s[k] + dt * d[k] for k in ("x", "y", "theta", "v", "omega")}
+    out["theta"] = _wrap(out["theta"])
+    return out
+
+
+# --- wind -------------------------------------------------------------------------------
+
+
+def _ou(x, sigma, tau, dt, n):
+    decay = math.exp(-dt / tau)
+    return x * decay + sigma * math.sqrt(1.0 - decay * decay) * n
+
+
+def wind_step(w, p, dt, n_shift, n_gust):
+    return {
+        "shift": _ou(w["shift"], p["shift_sigma"], p["shift_tau"], dt, n_shift),
+        "gust": _ou(w["gust"], p["gust_sigma"], p["gust_tau"], dt, n_gust),
+    }
+
+
+# --- sensors ----------------------------------------------------------------------------
+
+
+def _chain(ok, u, rate, mean, dt):
+    if ok:
+        return u >= 1.0 - math.exp(-rate * dt)
+    return u < 1.0 - math.exp(-dt / mean)
+
+
+def sense(st, boat, p, dt, n):
+    gps_ok = _chain(st["gps_ok"], n["gps_u"], p["gps_dropout_rate"], p["gps_outage_mean"], dt)
+    compass_ok = _chain(
+        st["compass_ok"], n["compass_u"], p["compass_dropout_rate"], p["compass_outage_mean"], dt
+    )
+    readings = {
+        "gps_x": boat["x"] + p["gps_sigma"] * n["gps_nx"],
+        "gps_y": boat["y"] + p["gps_sigma"] * n["gps_ny"],
+        "gps_ok": gps_ok,
+        "compass": _wrap(boat["theta"] + p["compass_bias"] + p["compass_sigma"] * n["compass_n"]),
+        "compass_ok": compass_ok,
+    }
+    return readings, {"gps_ok": gps_ok, "compass_ok": compass_ok}
+
+
+# --- controller (section 3.1.2) ---------------------------------------------------------
+
+
+def controller_init(cp):
+    return {
+        "site": -1,
+        "heading_idx": 0,
+        "phase": WAIT,
+        "sweep_idx": 0,
+        "climb_dir": 1.0,
+        "best_sheet": 0.5 * (cp["sheet_min"] + cp["sheet_max"]),
+        "best_speed": -math.inf,
+        "trial_t": 0.0,
+        "mark_x": 0.0,
+        "mark_y": 0.0,
+        "mark_age": 0.0,
+        "check_t": -cp["check_grace"],
+        "check_x": 0.0,
+        "check_y": 0.0,
+        "rudder": 0.0,
+    }
+
+
+def held_sheet(c, cp):
+    """Sheet held in the current phase of the search."""
+    if c["phase"] == SWEEP:
+        return (
+            cp["sheet_min"]
+            + (cp["sheet_max"] - cp["sheet_min"]) / (cp["sweep_n"] - 1) * c["sweep_idx"]
+        )
+    if c["phase"] == TRY:
+        s = c["best_sheet"] + c["climb_dir"] * cp["climb_delta"]
+        return min(max(s, cp["sheet_min"]), cp["sheet_max"])
+    return c["best_sheet"]
+
+
+def _restart_search(c, gx, gy):
+    # best_sheet is kept: it is the trim held while the boat turns onto the new heading.
+    c.update(
+        phase=WAIT,
+        sweep_idx=0,
+        climb_dir=1.0,
+        best_speed=-math.inf,
+        trial_t=0.0,
+        mark_x=gx,
+        mark_y=gy,
+        mark_age=0.0,
+    )
+
+
+def controller_step(c, r, table, cp, dt):
+    """One tick. ``table`` = {"points": [(x, y)...], "headings": [[...]...]} (ragged lists).
+
+    Returns (new state, output dict).
+    """
+    c = dict(c)
+    fix = r["gps_ok"]
+    gx, gy = r["gps_x"], r["gps_y"]
+    points, headings = table["points"], table["headings"]
+
+    # Site: nearest reference point (first one on ties).
+    old_site = c["site"]
+    site = old_site
+    if fix:
+        best = math.inf
+        for i, (px, py) in enumerate(points):
+            d2 = (px - gx) ** 2 + (py - gy) ** 2
+            if d2 < best:
+                best, site = d2, i
+    site_changed = site != old_site
+
+    # Course check of the heading held so far.
+    switched = False
+    grace_over = due = False
+    if fix:
+        prev = c["check_t"]
+        c["check_t"] = prev + dt
+        grace_over = prev < 0.0 <= c["check_t"]
+        due = c["check_t"] >= cp["check_window"]
+        if due and not site_changed:
+            cog = math.atan2(gy - c["check_y"], gx - c["check_x"])
+            target = headings[old_site][c["heading_idx"]]
+            if abs(_wrap(cog - target)) > cp["check_tol"]:
+                switched = True
+    if site_changed:
+        c["heading_idx"] = 0
+    elif switched:
+        c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
+    restart = site_changed or switched
+    if restart:
+        c["check_t"] = -cp["check_grace"]
+    elif due:
+        c["check_t"] = 0.0
+    if restart or grace_over or due:
+        c["check_x"], c["check_y"] = gx, gy
+    c["site"] = site
+
+    target = headings[site][c["heading_idx"]] if site >= 0 else 0.0
+    error = _wrap(target - r["compass"])
+
+    # Sail search.
+    if restart:
+        _restart_search(c, gx, gy)
+    else:
+        c["mark_age"] += dt
+        if c["phase"] == WAIT:
+            if fix and r["compass_ok"] and abs(error) <= cp["sail_on_course"]:
+                c["phase"] = SWEEP
+                c["trial_t"] = 0.0
+                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+        elif fix:
+            prev = c["trial_t"]
+            c["trial_t"] = prev + dt
+            if prev < cp["sail_settle"] <= c["trial_t"]:
+                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+            if c["trial_t"] >= cp["sail_settle"] + cp["sail_dwell"]:
+                along = (gx - c["mark_x"]) * math.cos(target) + (gy - c["mark_y"]) * math.sin(
+                    target
+                )
+                speed = along / max(c["mark_age"], dt)
+                sheet = held_sheet(c, cp)
+                if c["phase"] == SWEEP:
+                    if speed > c["best_speed"]:
+                        c["best_sheet"], c["best_speed"] = sheet, speed
+                    c["sweep_idx"] += 1
+                    if c["sweep_idx"] >= cp["sweep_n"]:
+                        c["phase"] = TRY
+                elif c["phase"] == TRY:
+                    if speed > c["best_speed"]:
+                        c["best_sheet"], c["best_speed"] = sheet, speed
+                    else:
+                        c["climb_dir"] = -c["climb_dir"]
+                        c["phase"] = REF
+                else:  # REF: refresh the best's speed, then try again
+                    c["best_speed"] = speed
+                    c["phase"] = TRY
+                c["trial_t"] = 0.0
+                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+
+    # Rudder.
+    if r["compass_ok"] and site >= 0:
+        if abs(error) > 0.5 * math.pi:
+            rudder = -cp["rudder_max"] if error >= 0.0 else cp["rudder_max"]
+        else:
+            rudder = -min(max(cp["rudder_gain"] * error, -cp["rudder_max"]), cp["rudder_max"])
+        c["rudder"] = rudder
+
+    out = {
+        "rudder": c["rudder"],
+        "sheet": held_sheet(c, cp),
+        "target": target,
+        "site_changed": site_changed,
+        "heading_switched": switched,
+        "sweep_started": restart,
+    }
+    return c, out
+
+
+# --- the full step ----------------------------------------------------------------------
+
+
+def step(state, noise, params, dt):
+    """state = {"boat", "wind", "sensors", "ctrl"}; params = {"boat", "wind", "sensors",
+    "controller", "table"}; noise = {"gps_nx", "gps_ny", "gps_u", "compass_n", "compass_u",
+    "wave", "wind_shift", "wind_gust"}. Returns (new state, info)."""
+    wp = params["wind"]
+    wind = wind_step(state["wind"], wp, dt, noise["wind_shift"], noise["wind_gust"])
+    a = max(wp["a0"] + wind["gust"], 0.0)
+    psi = wp["psi0"] + wind["shift"]
+    readings, sensors = sense(state["sensors"], state["boat"], params["sensors"], dt, noise)
+    ctrl, out = controller_step(state["ctrl"], readings, params["table"], params["controller"], dt)
+    boat = boat_step(
+        state["boat"], out["rudder"], out["sheet"], a, psi, noise["wave"], params["boat"], dt
+    )
+    new = {"boat": boat, "wind": wind, "sensors": sensors, "ctrl": ctrl}
+    return new, {"readings": readings, "control": out, "a": a, "psi": psi}

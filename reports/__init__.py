@@ -1,0 +1,1 @@
+"""Figures and reports. Reads result files; never runs the engine and imports nothing of ours."""

@@ -1,0 +1,145 @@
+"""The `sailverify` command: a thin click layer over the library.
+
+Imports are lazy (inside each command) so that `sailverify --version` and `--help`
+answer without loading JAX. Exit codes: 0 success, 1 a verdict failed, 2 bad input
+(one line ``sailverify: error: <file>: <field>: <what is wrong>``, no traceback).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import click
+
+from verify import __version__
+from verify.errors import COMMAND_LINE, EXIT_BAD_INPUT, InputError
+
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+class PositiveNumber(click.ParamType):
+    """A finite float > 0 (click's FloatRange lets NaN through)."""
+
+    name = "number"
+
+    def convert(self, value, param, ctx):
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x) or x <= 0.0:
+            self.fail(f"must be a finite number > 0, got {value}", param, ctx)
+        return x
+
+
+def _figure_path(path: Path | None, option: str) -> Path | None:
+    if path is not None and path.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
+        raise InputError(COMMAND_LINE, option, f"{path}: use one of .{', .'.join(FIGURE_FORMATS)}")
+    return path
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="sailverify")
+def cli():
+    """Monte Carlo verification of wind-independent Voronoi sailboat controllers."""
+
+
+@cli.command()
+@click.option(
+    "--wind-speed", "-a", type=PositiveNumber(), required=True, help="Wind speed a (m/s)."
+)
+@click.option(
+    "--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the table as CSV."
+)
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Draw the polar (.png, .svg or .pdf).",
+)
+def polar(wind_speed: float, out: Path | None, plot: Path | None):
+    """Steady speed of the paper's boat at each true wind angle, 0 to 180 degrees.
+
+    Every point is an equilibrium of the model (dv/dt = domega/dt = 0, straight course)
+    with the fastest mainsheet and the rudder that holds the heading; angles where no
+    equilibrium exists form the no-go zone.
+    """
+    plot = _figure_path(plot, "--plot")
+    import pandas as pd
+
+    from model.angles import rad_to_deg
+    from model.polar import no_go_angle, polar_table
+    from verify.atomic import atomic_path
+
+    table = pd.DataFrame(polar_table(wind_speed))
+    no_go = rad_to_deg(no_go_angle(wind_speed))
+    _print_polar(table, no_go, wind_speed)
+    if out is not None:
+        with atomic_path(out) as tmp:
+            table.to_csv(tmp, index=False, na_rep="", float_format="%.10g")
+        click.echo(f"wrote {out}")
+    if plot is not None:
+        from reports.figures import polar_figure, save_figure
+
+        with atomic_path(plot) as tmp:
+            save_figure(polar_figure(table, no_go, wind_speed), plot, tmp)
+        click.echo(f"wrote {plot}")
+    return 0
+
+
+def _print_polar(table, no_go_deg: float, wind_speed: float) -> None:
+    click.echo(f"Polar of the paper's boat, wind speed a = {wind_speed:g} m/s")
+    click.echo(
+        f"{'twa_deg':>8} {'speed_mps':>10} {'sheet_deg':>10} {'rudder_deg':>11} {'vmg_mps':>8}"
+    )
+    for row in table.itertuples():
+        if math.isfinite(row.speed_mps):
+            click.echo(
+                f"{row.twa_deg:8.0f} {row.speed_mps:10.3f} {row.sheet_deg:10.2f}"
+                f" {row.rudder_deg:11.2f} {row.vmg_mps:8.3f}"
+            )
+        else:
+            click.echo(f"{row.twa_deg:8.0f} {'-':>10} {'-':>10} {'-':>11} {'-':>8}")
+    best = table.loc[table["vmg_mps"].idxmax()]
+    click.echo(f"no-go half-angle: {no_go_deg:.1f} deg (no steady state closer to the wind)")
+    click.echo(f"best upwind VMG: {best.vmg_mps:.3f} m/s at {best.twa_deg:.0f} deg")
+
+
+def _usage_line(e: click.UsageError) -> str:
+    """One line for a click usage error: the offending option (or command) as the field."""
+    param = getattr(e, "param", None)
+    if param is not None and getattr(param, "opts", None):
+        field = max(param.opts, key=len)
+    elif getattr(e, "option_name", None):
+        field = e.option_name
+    else:
+        field = e.ctx.command_path if e.ctx is not None else "sailverify"
+    message = " ".join(e.format_message().split())
+    return InputError(COMMAND_LINE, field, message).line()
+
+
+def main(argv=None) -> None:
+    """Entry point: run the command, turn bad input into one line and exit code 2."""
+    try:
+        rv = cli.main(args=argv, prog_name="sailverify", standalone_mode=False)
+    except InputError as e:
+        click.echo(e.line(), err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except click.exceptions.NoArgsIsHelpError as e:
+        click.echo(e.ctx.get_help() if e.ctx is not None else e.format_message())
+        sys.exit(0)
+    except click.UsageError as e:
+        click.echo(_usage_line(e), err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except click.ClickException as e:
+        click.echo(f"sailverify: error: {e.format_message()}", err=True)
+        sys.exit(e.exit_code)
+    except click.Abort:
+        click.echo("sailverify: interrupted", err=True)
+        sys.exit(130)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
+if __name__ == "__main__":
+    main()
