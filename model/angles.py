@@ -45,7 +45,7 @@ def math_to_bearing(theta_rad):
 
 
 def wind_from_to_psi(wind_from_deg):
-    """Meteorological wind FROM bearing (degrees) -> psi, the math angle it blows TOWARD (radians)."""
+    """Wind FROM bearing (degrees) -> psi, the math angle it blows TOWARD (radians)."""
     return bearing_to_math(wind_from_deg + 180.0)
 
 

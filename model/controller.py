@@ -111,6 +111,9 @@ class ControllerOutput(NamedTuple):
     """Commands plus what the engine records (events are this tick's, as bools)."""
 
     commands: Commands
+    site: jnp.ndarray  # int32, site after this tick (NO_SITE before the first fix)
+    heading_idx: jnp.ndarray  # int32, index of the target in the site's list
+    phase: jnp.ndarray  # int32, sail search phase after this tick
     target: jnp.ndarray  # target heading (rad, math convention); 0 before the first fix
     site_changed: jnp.ndarray  # bool
     heading_switched: jnp.ndarray  # bool: the course check failed and the next heading was taken
@@ -273,6 +276,9 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     )
     out = ControllerOutput(
         commands=Commands(rudder=rudder, sheet=sheet_command(new, cp)),
+        site=new.site,
+        heading_idx=new.heading_idx,
+        phase=new.phase,
         target=target,
         site_changed=site_changed,
         heading_switched=switched,

@@ -7,8 +7,9 @@ is a straight course, ``omega = 0``, with constant speed: ``dv/dt = 0`` and
 ``v*(u1, u2) = f_s sin(delta_s) / (p2 + p5 sin^2 u1)``; the rudder that holds the heading
 is then a root of ``domega/dt(v*, u1) = 0`` with ``|u1| <= rudder_max``. Among the sheets
 in ``[sheet_min, sheet_max]`` the polar keeps the one with the largest ``v*`` (a grid,
-refined to ``sheet_step`` around the best), and polishes the rudder root with Brent's method, so every point is an
-equilibrium of the model to ~1e-12 (the residuals are returned).
+refined to ``sheet_step`` around the best), and polishes the rudder root with Brent's
+method, so every point is an equilibrium of the model to ~1e-12 (the residuals are
+returned).
 
 Where no sheet gives a rudder root with positive speed, no steady state exists (the boat
 cannot hold that course): that is the no-go zone. The no-go half-angle is the smallest

@@ -251,6 +251,9 @@ def controller_step(c, r, table, cp, dt):
     out = {
         "rudder": c["rudder"],
         "sheet": held_sheet(c, cp),
+        "site": c["site"],
+        "heading_idx": c["heading_idx"],
+        "phase": c["phase"],
         "target": target,
         "site_changed": site_changed,
         "heading_switched": switched,

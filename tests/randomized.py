@@ -1,0 +1,209 @@
+"""Random inputs for side-by-side tests of the JAX step against `model.reference`.
+
+Everything is drawn as numpy arrays with a leading batch axis; `sample(batch, i)` turns
+sample i into the plain dicts the scalar reference takes. Timers are drawn close to their
+thresholds often enough that every branch of the controller is taken in a few thousand
+samples (the test checks that it was).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from model.boat import BoatParams, BoatState
+from model.controller import ControllerParams, ControllerState, Lookup
+from model.environment import WindParams, WindState
+from model.sensors import SensorNoise, SensorParams, SensorState
+from model.step import SimParams, SimState, StepNoise
+
+
+def random_lookup(rng, n_sites=6, max_headings=3) -> Lookup:
+    counts = rng.integers(2, max_headings + 1, n_sites)
+    headings = rng.uniform(-math.pi, math.pi, (n_sites, max_headings))
+    for s, c in enumerate(counts):
+        headings[s, c:] = np.nan  # padding must never be read
+    return Lookup(
+        points=rng.uniform(-1000.0, 1000.0, (n_sites, 2)),
+        headings=headings,
+        counts=counts.astype(np.int32),
+    )
+
+
+def _near(rng, n, threshold, dt, p, spread):
+    """Values spread over a range, but within 2 dt below ``threshold`` with probability p."""
+    close = threshold - rng.uniform(0.0, 2.0, n) * dt
+    return np.where(rng.uniform(size=n) < p, close, spread)
+
+
+def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
+    """(SimState, StepNoise, SimParams without lookup, dt), each field an [n] array."""
+    u = lambda lo, hi: rng.uniform(lo, hi, n)  # noqa: E731
+    f = lambda a: np.asarray(a, dtype)  # noqa: E731
+    n_sites = len(lookup.counts)
+    # Some samples land exactly on a threshold (binary fractions are exact in float32
+    # too), so that ">=" against ">" in a timer test is caught.
+    exact = u(0, 1) < 0.15
+    dt = np.where(exact, 0.5, u(0.05, 1.0))
+    whole = lambda a, lo=0.0: np.where(exact, np.maximum(np.round(a), lo), a)  # noqa: E731
+
+    defaults = BoatParams()
+    boat_p = BoatParams(*(f(v * u(0.8, 1.2)) for v in defaults[:-1]), p11=f(u(0.0, 500.0)))
+    wind_p = WindParams(
+        a0=f(u(0.0, 3.0)),
+        psi0=f(u(-math.pi, math.pi)),
+        shift_sigma=f(u(0.0, 0.5)),
+        shift_tau=f(u(10.0, 1000.0)),
+        gust_sigma=f(u(0.0, 1.0)),
+        gust_tau=f(u(5.0, 100.0)),
+    )
+    sensor_p = SensorParams(
+        gps_sigma=f(u(0.0, 5.0)),
+        gps_dropout_rate=f(u(0.0, 0.5)),
+        gps_outage_mean=f(u(1.0, 30.0)),
+        compass_sigma=f(u(0.0, 0.1)),
+        compass_bias=f(u(-0.1, 0.1)),
+        compass_dropout_rate=f(u(0.0, 0.5)),
+        compass_outage_mean=f(u(1.0, 30.0)),
+    )
+    sheet_min, sheet_max = u(0.0, 0.3), u(0.8, 1.5)
+    cp = ControllerParams(
+        rudder_gain=f(u(0.3, 3.0)),
+        rudder_max=f(u(0.3, 1.0)),
+        sheet_min=f(sheet_min),
+        sheet_max=f(sheet_max),
+        sweep_n=rng.integers(2, 10, n).astype(np.int32),
+        climb_delta=f(u(0.01, 0.2)),
+        sail_on_course=f(u(0.1, 0.8)),
+        sail_settle=f(whole(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 8.0)))),
+        sail_dwell=f(whole(u(1.0, 15.0), 1.0)),
+        check_grace=f(whole(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 150.0)))),
+        check_window=f(whole(u(5.0, 60.0))),
+        check_tol=f(u(0.2, 1.0)),
+    )
+
+    home = lookup.points[rng.integers(0, n_sites, n)]
+    x, y = home[:, 0] + rng.normal(0, 300, n), home[:, 1] + rng.normal(0, 300, n)
+    boat = BoatState(
+        x=f(x),
+        y=f(y),
+        theta=f(u(-math.pi, math.pi)),
+        v=f(np.where(u(0, 1) < 0.1, 0.0, u(0.0, 12.0))),
+        omega=f(rng.normal(0, 0.2, n)),
+    )
+    nearest = np.argmin(
+        (lookup.points[None, :, 0] - x[:, None]) ** 2
+        + (lookup.points[None, :, 1] - y[:, None]) ** 2,
+        axis=1,
+    )
+    site = np.where(u(0, 1) < 0.5, nearest, rng.integers(-1, n_sites, n))
+    count = np.where(site >= 0, lookup.counts[np.maximum(site, 0)], 1)
+    sweep_n = cp.sweep_n
+    trial_end = cp.sail_settle + cp.sail_dwell
+    on_edge = lambda t: np.maximum(t - 0.5, 0.0)  # noqa: E731  one exact step before t
+    coin = u(0, 1)
+    exact_trial = np.where(coin < 0.5, on_edge(trial_end), on_edge(cp.sail_settle))
+    exact_check = np.where(coin < 0.5, cp.check_window - 0.5, -0.5)
+    ctrl = ControllerState(
+        site=site.astype(np.int32),
+        heading_idx=(rng.integers(0, 1 << 20, n) % count).astype(np.int32),
+        phase=rng.integers(0, 4, n).astype(np.int32),
+        sweep_idx=(rng.integers(0, 1 << 20, n) % sweep_n).astype(np.int32),
+        climb_dir=f(rng.choice([-1.0, 1.0], n)),
+        best_sheet=f(u(0, 1) * (sheet_max - sheet_min) + sheet_min),
+        best_speed=f(np.where(u(0, 1) < 0.2, -np.inf, rng.normal(1.0, 1.0, n))),
+        trial_t=f(
+            np.where(
+                exact,
+                exact_trial,
+                np.where(
+                    u(0, 1) < 0.3,
+                    _near(rng, n, cp.sail_settle, dt, 1.0, 0.0),
+                    _near(rng, n, trial_end, dt, 0.4, u(0, 1) * trial_end),
+                ).clip(0.0),
+            )
+        ),
+        mark_x=f(x + rng.normal(0, 30, n)),
+        mark_y=f(y + rng.normal(0, 30, n)),
+        mark_age=f(u(0.0, 30.0)),
+        check_t=f(
+            np.where(
+                exact,
+                exact_check,
+                np.where(
+                    u(0, 1) < 0.3,
+                    -u(0.0, 2.0) * dt,
+                    _near(rng, n, cp.check_window, dt, 0.4, u(-1, 1) * cp.check_window),
+                ),
+            )
+        ),
+        check_x=f(x + rng.normal(0, 50, n)),
+        check_y=f(y + rng.normal(0, 50, n)),
+        rudder=f(u(-1.0, 1.0)),
+    )
+    state = SimState(
+        boat=boat,
+        wind=WindState(shift=f(rng.normal(0, 0.3, n)), gust=f(rng.normal(0, 0.5, n))),
+        sensors=SensorState(gps_ok=u(0, 1) < 0.7, compass_ok=u(0, 1) < 0.7),
+        ctrl=ctrl,
+    )
+    noise = StepNoise(
+        sensors=SensorNoise(
+            gps_nx=f(rng.normal(size=n)),
+            gps_ny=f(rng.normal(size=n)),
+            gps_u=f(u(0, 1)),
+            compass_n=f(rng.normal(size=n)),
+            compass_u=f(u(0, 1)),
+        ),
+        wave=f(rng.normal(size=n)),
+        wind_shift=f(rng.normal(size=n)),
+        wind_gust=f(rng.normal(size=n)),
+    )
+    params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)
+    return state, noise, params, f(dt)
+
+
+def _scalar(v):
+    v = np.asarray(v)
+    if v.dtype == bool:
+        return bool(v)
+    if np.issubdtype(v.dtype, np.integer):
+        return int(v)
+    return float(v)
+
+
+def _row(nt, i):
+    return {k: _scalar(np.asarray(v)[i]) for k, v in nt._asdict().items()}
+
+
+def table(lookup: Lookup):
+    """The lookup as the reference takes it: ragged Python lists, padding dropped."""
+    return {
+        "points": [tuple(map(float, p)) for p in np.asarray(lookup.points)],
+        "headings": [
+            [float(h) for h in row[:c]]
+            for row, c in zip(np.asarray(lookup.headings), np.asarray(lookup.counts))
+        ],
+    }
+
+
+def sample(state, noise, params, dt, lookup, i):
+    """Sample i of a batch as the reference's (state, noise, params, dt)."""
+    ref_state = {
+        "boat": _row(state.boat, i),
+        "wind": _row(state.wind, i),
+        "sensors": _row(state.sensors, i),
+        "ctrl": _row(state.ctrl, i),
+    }
+    ref_noise = {**_row(noise.sensors, i), "wave": float(noise.wave[i])}
+    ref_noise["wind_shift"] = float(noise.wind_shift[i])
+    ref_noise["wind_gust"] = float(noise.wind_gust[i])
+    ref_params = {
+        "boat": _row(params.boat, i),
+        "wind": _row(params.wind, i),
+        "sensors": _row(params.sensors, i),
+        "controller": _row(params.controller, i),
+        "table": table(lookup),
+    }
+    return ref_state, ref_noise, ref_params, float(dt[i])
