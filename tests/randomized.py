@@ -183,7 +183,7 @@ def table(lookup: Lookup):
         "points": [tuple(map(float, p)) for p in np.asarray(lookup.points)],
         "headings": [
             [float(h) for h in row[:c]]
-            for row, c in zip(np.asarray(lookup.headings), np.asarray(lookup.counts))
+            for row, c in zip(np.asarray(lookup.headings), np.asarray(lookup.counts), strict=True)
         ],
     }
 
