@@ -151,7 +151,8 @@ def nearest_site(x, y, points):
 
 def sheet_command(cs: ControllerState, cp: ControllerParams):
     """The sheet the search holds in its current phase (rad)."""
-    step = (cp.sheet_max - cp.sheet_min) / (cp.sweep_n - 1)
+    # jnp, not the operator: with numpy scalars float32 / int32 would be float64
+    step = (cp.sheet_max - cp.sheet_min) / jnp.asarray(cp.sweep_n - 1, jnp.int32)
     sweep = cp.sheet_min + step * cs.sweep_idx
     trial = jnp.clip(cs.best_sheet + cs.climb_dir * cp.climb_delta, cp.sheet_min, cp.sheet_max)
     return jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))

@@ -72,7 +72,11 @@ def _fastest(twa, a, p, u1, u2):
     cost = np.where(cross, mid[None, :], np.inf)
     rows = np.arange(len(u2))
     j = np.argmin(cost, axis=1)
-    v_at = np.where(np.isfinite(cost[rows, j]), v[rows, j], -np.inf)
+    # speed at the root, interpolated inside its bracket, so rows compare fairly
+    g0, g1 = g[rows, j], g[rows, j + 1]
+    w = np.divide(g0, g0 - g1, out=np.zeros_like(g0), where=g0 != g1)
+    v_root = v[rows, j] + w * (v[rows, j + 1] - v[rows, j])
+    v_at = np.where(np.isfinite(cost[rows, j]), v_root, -np.inf)
     i = int(np.argmax(v_at))
     return float(u2[i]), float(u1[j[i]]), float(u1[j[i] + 1])
 

@@ -1,0 +1,172 @@
+"""Behaviour of the on-board controller, driven tick by tick with synthetic sensor readings."""
+
+import inspect
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from model.boat import BoatParams, BoatState
+from model.controller import (
+    SWEEP,
+    WAIT,
+    ControllerParams,
+    Lookup,
+    controller_init,
+    controller_step,
+)
+from model.environment import WindParams
+from model.sensors import Readings, SensorParams
+from model.step import SimParams, cast_floats, draw_noise, sim_init, step
+
+F = jnp.float64
+LOOKUP = Lookup(
+    points=jnp.array([[0.0, 0.0], [1000.0, 0.0]], F),
+    headings=jnp.array([[0.0, math.pi / 2, math.pi], [math.pi / 2, -math.pi / 2, jnp.nan]], F),
+    counts=jnp.array([3, 2], jnp.int32),
+)
+CP = cast_floats(ControllerParams(check_grace=10.0, check_window=20.0), F)
+tick = jax.jit(controller_step)
+
+
+def reading(x, y, gps_ok=True, compass=0.0, compass_ok=True):
+    return Readings(F(x), F(y), jnp.bool_(gps_ok), F(compass), jnp.bool_(compass_ok))
+
+
+def drive(readings, cp=CP, dt=1.0, state=None):
+    """Run the controller over a list of readings; returns the states and outputs per tick."""
+    s = controller_init(F(0.0), cp) if state is None else state
+    states, outs = [], []
+    for r in readings:
+        s, o = tick(s, r, LOOKUP, cp, dt)
+        states.append(s)
+        outs.append(o)
+    return states, outs
+
+
+def southward(n, outage=range(0)):
+    """A boat in site 0 drifting south at 1 m/s; GPS out (reading far away) during outage."""
+    return [
+        reading(1500.0, 0.0, gps_ok=False) if k in outage else reading(0.0, -float(k))
+        for k in range(n)
+    ]
+
+
+def ticks_where(outs, field):
+    return [k for k, o in enumerate(outs) if bool(getattr(o, field))]
+
+
+def test_failed_course_check_takes_the_next_heading_and_wraps_to_the_first():
+    states, outs = drive(southward(100))
+    # site found at tick 0; grace 10 s then a 20 s window: a check every 30 s of GPS time,
+    # and south is none of east, north, west
+    assert ticks_where(outs, "heading_switched") == [30, 60, 90]
+    idx = [int(s.heading_idx) for s in states]
+    assert idx[29] == 0 and idx[30] == 1 and idx[60] == 2 and idx[90] == 0  # back to first
+    assert all(int(s.site) == 0 for s in states)
+
+
+def test_heading_that_is_followed_is_kept():
+    # moving east, the first heading of site 0, with GPS noise of 1 m
+    rng = np.random.default_rng(0)
+    rs = [reading(k * 1.0 + rng.normal(), rng.normal()) for k in range(200)]
+    _, outs = drive(rs)
+    assert ticks_where(outs, "heading_switched") == []
+
+
+def test_site_change_resets_heading_search_and_checkpoint():
+    states, outs = drive(southward(40))  # now on heading 1 of site 0
+    assert int(states[-1].heading_idx) == 1
+    s, o = tick(states[-1], reading(990.0, 5.0), LOOKUP, CP, 1.0)  # into the cell of site 1
+    assert int(s.site) == 1 and bool(o.site_changed) and bool(o.sweep_started)
+    assert int(s.heading_idx) == 0 and float(o.target) == pytest.approx(math.pi / 2)
+    assert int(s.phase) == WAIT and float(s.best_speed) == -math.inf
+    assert float(s.check_t) == -10.0 and (float(s.check_x), float(s.check_y)) == (990.0, 5.0)
+
+
+def test_gps_outage_pauses_site_course_check_and_sail_timers():
+    outage = range(15, 25)
+    states, outs = drive(southward(100, outage))
+    # during the outage the (invalid) reading lies in site 1's cell: ignored
+    assert all(int(s.site) == 0 for s in states)
+    # the check timer paused for 10 s: every switch comes 10 ticks later
+    assert ticks_where(outs, "heading_switched") == [40, 70]
+    for k in outage:
+        assert float(states[k].check_t) == float(states[14].check_t)
+        assert float(states[k].trial_t) == float(states[14].trial_t)
+
+
+def test_compass_outage_holds_the_rudder():
+    rs = [reading(0.0, 0.0, compass=0.5)] * 3 + [reading(0.0, 0.0, compass=-1.0, compass_ok=False)]
+    states, outs = drive(rs)
+    held = float(outs[2].commands.rudder)
+    assert held != 0.0 and float(outs[3].commands.rudder) == held
+
+
+def test_rudder_is_saturated_proportional_with_full_lock_past_90_degrees():
+    cp = CP._replace(rudder_gain=F(1.0), rudder_max=F(0.5))
+    for compass, expect in [
+        (0.2, 0.2),
+        (-0.3, -0.3),
+        (1.0, 0.5),
+        (-1.4, -0.5),
+        (2.0, 0.5),
+        (-2.0, -0.5),
+    ]:
+        # target is east (0); a boat pointing left of it (compass > 0) needs a positive rudder
+        # (clockwise turn in the paper's model)
+        _, out = drive([reading(0.0, 0.0, compass=compass)], cp)
+        assert float(out[0].commands.rudder) == pytest.approx(expect)
+    # 100 degrees off to the right: full lock toward the target, not the short way round
+    _, out = drive([reading(0.0, 0.0, compass=-math.radians(100))], cp)
+    assert float(out[0].commands.rudder) == pytest.approx(-0.5)
+
+
+def _sail_run(optimum_of_time, n_ticks, dt=0.5):
+    """A boat on course whose speed along the target peaks at a sheet that may move."""
+    cp = cast_floats(ControllerParams(sail_settle=1.0, sail_dwell=2.0, check_grace=1e9), F)
+    s = controller_init(F(0.0), cp)
+    x, best = 0.0, []
+    for k in range(n_ticks):
+        s, o = tick(s, reading(x, 0.0), LOOKUP, cp, dt)
+        sheet = float(o.commands.sheet)
+        x += dt * (2.0 - 3.0 * (sheet - optimum_of_time(k * dt)) ** 2)
+        best.append(float(s.best_sheet))
+    return np.array(best), s
+
+
+def test_sail_sweep_finds_the_best_sheet_without_wind_knowledge():
+    best, s = _sail_run(lambda t: 0.7, 7 * 6 + 2)  # 7 trials of 3 s at dt 0.5
+    assert int(s.phase) != SWEEP and int(s.phase) != WAIT
+    grid = np.linspace(0.0, math.pi / 3, 7)
+    assert best[-1] == pytest.approx(grid[np.argmin(np.abs(grid - 0.7))])
+
+
+def test_hill_climbing_tracks_a_moving_optimum():
+    # after the sweep the optimum moves from 0.7 to 0.9: climbing follows it
+    best, _ = _sail_run(lambda t: 0.7 if t < 25.0 else 0.9, 400)
+    assert abs(best[60] - 0.7) < 0.06
+    assert abs(best[-1] - 0.9) < 0.06
+
+
+def test_controller_never_reads_the_wind():
+    # its inputs are the GPS and the compass, and nothing else
+    assert list(Readings._fields) == ["gps_x", "gps_y", "gps_ok", "compass", "compass_ok"]
+    assert "wind" not in " ".join(inspect.signature(controller_step).parameters)
+    # in the full step, a different wind changes the boat but not the controller's output
+    cp = cast_floats(ControllerParams(), F)
+    base = cast_floats(
+        SimParams(BoatParams(), WindParams(a0=1.0, psi0=0.3), SensorParams(), cp, LOOKUP), F
+    )
+    other = base._replace(wind=cast_floats(WindParams(a0=2.5, psi0=-2.0, gust_sigma=0.5), F))
+    z = F(0.0)
+    s0 = sim_init(BoatState(z + 3.0, z + 4.0, z + 0.2, z + 1.5, z), cp)
+    s0 = s0._replace(wind=s0.wind._replace(shift=z + 0.4, gust=z - 0.2))
+    noise = draw_noise(jax.random.key(0), (), F)
+    (n1, i1), (n2, i2) = step(s0, noise, base, 0.1), step(s0, noise, other, 0.1)
+    for a, b in zip(jax.tree.leaves(i1.control), jax.tree.leaves(i2.control), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(n1.ctrl.rudder), np.asarray(n2.ctrl.rudder))
+    assert float(n1.boat.x) != float(n2.boat.x)
