@@ -77,3 +77,187 @@ def save_figure(fig, path, tmp_path=None) -> None:
     fmt = str(path).rsplit(".", 1)[-1].lower()
     fig.savefig(tmp_path or path, format=fmt, dpi=130, bbox_inches="tight")
     plt.close(fig)
+
+
+# --- the mission map --------------------------------------------------------------------
+
+
+def _features(path):
+    import json
+    from pathlib import Path
+
+    from shapely.geometry import shape
+
+    doc = json.loads(Path(path).read_text())
+    return [(shape(f["geometry"]), f["properties"]) for f in doc["features"]]
+
+
+def _fill(ax, geom, **kw):
+    for poly in getattr(geom, "geoms", [geom]):
+        if poly.is_empty:
+            continue
+        x, y = poly.exterior.xy
+        ax.fill(np.asarray(x) / 1000, np.asarray(y) / 1000, **kw)
+        for hole in poly.interiors:
+            hx, hy = hole.xy
+            ax.fill(np.asarray(hx) / 1000, np.asarray(hy) / 1000, color="white", lw=0)
+
+
+def _outline(ax, geom, **kw):
+    for poly in getattr(geom, "geoms", [geom]):
+        if not poly.is_empty:
+            x, y = poly.exterior.xy
+            ax.plot(np.asarray(x) / 1000, np.asarray(y) / 1000, **kw)
+
+
+def _bearing_vector(bearing_deg):
+    """Unit vector (east, north) of a compass bearing, for drawing only."""
+    b = math.radians(bearing_deg)
+    return math.sin(b), math.cos(b)
+
+
+def mission_map(folder, highlight=(), title=None):
+    """The mission as a sailor checks it, from a compiled mission folder (`write_geometry`).
+
+    Land, operating area, Voronoi cells, reference points with their names, headings as
+    numbered arrows (1 = first tried), start and target, a scale bar and a north arrow.
+    Sites named in ``highlight`` are outlined in red. Axes in km of the local frame.
+    """
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    info = json.loads((folder / "mission.json").read_text())
+    land = _features(folder / "land.geojson")
+    area = _features(folder / "area.geojson")[0][0]
+    cells = _features(folder / "cells.geojson")
+    sites = _features(folder / "sites.geojson")
+
+    minx, miny, maxx, maxy = area.bounds
+    span = max(maxx - minx, maxy - miny)
+    width = 11.0
+    height = min(max(width * (maxy - miny) / (maxx - minx), 4.5), 11.0) + 1.2
+    fig, ax = plt.subplots(figsize=(width, height))
+    ax.set_facecolor("#eaf3fb")
+    for geom, _ in land:
+        _fill(ax, geom, color="#d9cfb8", ec="#6b5b3e", lw=0.6, zorder=1)
+    for geom, props in cells:
+        hot = props["name"] in highlight
+        _outline(
+            ax,
+            geom,
+            color="tab:red" if hot else "#c0392b",
+            lw=2.5 if hot else 0.9,
+            ls="-" if hot else (0, (4, 3)),
+            alpha=1.0 if hot else 0.8,
+            zorder=3,
+        )
+    _outline(ax, area, color="tab:blue", lw=1.4, ls="--", zorder=2, label="operating area")
+
+    arrow_len = 0.06 * span / 1000
+    for geom, props in sites:
+        x, y = geom.x / 1000, geom.y / 1000
+        ax.plot(x, y, "o", ms=7, mfc="white", mec="#c0392b", mew=2, zorder=6)
+        for k, bearing in enumerate(props["headings_deg"]):
+            ex, ny = _bearing_vector(bearing)
+            shade = max(0.15, 1.0 - 0.35 * k)
+            ax.annotate(
+                "",
+                xy=(x + arrow_len * ex, y + arrow_len * ny),
+                xytext=(x, y),
+                arrowprops=dict(
+                    arrowstyle="-|>", color=(0.75, 0.1, 0.1, shade), lw=1.8, mutation_scale=12
+                ),
+                zorder=5,
+            )
+            ax.text(
+                x + 1.2 * arrow_len * ex,
+                y + 1.2 * arrow_len * ny,
+                str(k + 1),
+                fontsize=8,
+                ha="center",
+                va="center",
+                color="#7b1010",
+                zorder=7,
+                bbox=dict(boxstyle="circle,pad=0.15", fc="white", ec="none", alpha=0.8),
+            )
+        ax.text(
+            x,
+            y - 0.035 * span / 1000,
+            props["name"],
+            fontsize=9,
+            ha="center",
+            va="top",
+            zorder=7,
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.6", alpha=0.85),
+        )
+
+    sx, sy = (v / 1000 for v in info["start"])
+    ax.plot(sx, sy, "^", ms=12, color="tab:green", mec="k", zorder=8, label="start")
+    if info.get("start_jitter_m"):
+        ax.add_patch(
+            plt.Circle(
+                (sx, sy), info["start_jitter_m"] / 1000, fc="none", ec="tab:green", ls=":", zorder=8
+            )
+        )
+    tx, ty = (v / 1000 for v in info["target"])
+    ax.add_patch(
+        plt.Circle((tx, ty), info["target_radius_m"] / 1000, fc="gold", ec="k", alpha=0.6, zorder=8)
+    )
+    ax.plot(tx, ty, "*", ms=16, color="gold", mec="k", zorder=9, label="target")
+    ax.plot([], [], "o", mfc="white", mec="#c0392b", mew=2, label="reference point")
+    ax.plot([], [], color="#c0392b", ls=(0, (4, 3)), label="Voronoi cell")
+    ax.plot([], [], color="#a02020", marker=">", label="heading (1 = tried first)")
+
+    pad = 0.03 * span / 1000
+    ax.set_xlim(minx / 1000 - pad, maxx / 1000 + pad)
+    ax.set_ylim(miny / 1000 - pad, maxy / 1000 + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (km)")
+    ax.set_ylabel("y north (km)")
+    _scale_bar(ax, span / 1000)
+    _north_arrow(ax)
+    origin = info.get("origin_lonlat")
+    where = (
+        f"local frame around lon {origin[0]:.4f}, lat {origin[1]:.4f}"
+        if origin
+        else "local metric frame"
+    )
+    ax.set_title(title or f"{info['name']}: {len(sites)} sites ({where})", fontsize=12)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=6, fontsize=9, frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def _scale_bar(ax, span_km):
+    nice = [0.05, 0.1, 0.2, 0.25, 0.5, 1, 2, 5, 10, 20, 50]
+    length = max(v for v in nice if v <= 0.25 * span_km) if span_km > 0.2 else 0.05
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    bx, by = x0 + 0.04 * (x1 - x0), y0 + 0.05 * (y1 - y0)
+    ax.plot([bx, bx + length], [by, by], color="k", lw=4, solid_capstyle="butt", zorder=10)
+    label = f"{length * 1000:g} m" if length < 1 else f"{length:g} km"
+    ax.text(
+        bx + length / 2,
+        by + 0.015 * (y1 - y0),
+        label,
+        ha="center",
+        va="bottom",
+        fontsize=9,
+        zorder=10,
+    )
+
+
+def _north_arrow(ax):
+    ax.annotate(
+        "N",
+        xy=(0.96, 0.95),
+        xytext=(0.96, 0.83),
+        xycoords="axes fraction",
+        ha="center",
+        va="center",
+        fontsize=12,
+        fontweight="bold",
+        arrowprops=dict(arrowstyle="-|>", lw=2, color="k"),
+        zorder=10,
+    )

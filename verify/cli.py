@@ -88,6 +88,85 @@ def polar(wind_speed: float, out: Path | None, plot: Path | None):
     return 0
 
 
+@cli.group()
+def mission():
+    """Check and draw mission files (sites, headings, land, area)."""
+
+
+MISSION_ARG = click.argument("mission_file", metavar="MISSION", type=click.Path(path_type=Path))
+
+
+def _compiled(mission_file: Path):
+    from verify.mission import compile_mission, load_mission
+
+    return compile_mission(load_mission(mission_file))
+
+
+@mission.command("check")
+@MISSION_ARG
+def mission_check(mission_file: Path):
+    """Validate a mission and print a short static summary."""
+    from verify.mission_summary import summary_lines
+
+    cm = _compiled(mission_file)
+    for line in summary_lines(cm):
+        click.echo(line)
+    return 0
+
+
+@mission.command("show")
+@MISSION_ARG
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Picture to write (.png, .svg or .pdf).",
+)
+def mission_show(mission_file: Path, out: Path):
+    """Draw the mission: shore, area, cells, reference points, numbered headings."""
+    out = _figure_path(out, "--out")
+    import tempfile
+
+    from reports.figures import mission_map, save_figure
+    from verify.atomic import atomic_path
+    from verify.mission import write_geometry
+
+    cm = _compiled(mission_file)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_geometry(cm, tmp)
+        fig = mission_map(tmp)
+    with atomic_path(out) as tmp_out:
+        save_figure(fig, out, tmp_out)
+    click.echo(f"wrote {out}")
+    return 0
+
+
+@cli.group("map")
+def map_group():
+    """Real shorelines (GSHHG)."""
+
+
+@map_group.command("extract")
+@click.option("--bbox", required=True, help="Box W,S,E,N in degrees (lon, lat).")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="GeoJSON to write.",
+)
+def map_extract(bbox: str, out: Path):
+    """Write the land polygons inside a box from the GSHHG full-resolution shorelines."""
+    from verify.atomic import atomic_path
+    from verify.geography import extract_land, parse_bbox, write_geojson
+
+    box = parse_bbox(bbox)
+    land = extract_land(box)
+    with atomic_path(out) as tmp:
+        n = write_geojson(land, out, {"source": "GSHHG 2.3 full resolution, level 1 (land)"}, tmp)
+    click.echo(f"wrote {out}: {n} land polygons inside {bbox}")
+    return 0
+
+
 def _print_polar(table, no_go_deg: float, wind_speed: float) -> None:
     click.echo(f"Polar of the paper's boat, wind speed a = {wind_speed:g} m/s")
     click.echo(

@@ -1,0 +1,387 @@
+"""Missions: the TOML file, its validation, and the compile into engine arrays.
+
+A mission is the offline part of the paper (section 3.1.1): the land, the operating area,
+the start, the target, and the reference points with their ordered headings. See
+``docs/missions.md`` for the file format. `load_mission` reads and validates a file
+(every problem is one `InputError`); a geographic mission is projected there, once, to
+the local metric frame. `compile_mission` turns it into what the engine and the reports
+use: padded heading tables in radians, the Voronoi cells clipped to the area, and signed
+distance rasters of the land and of the area.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import MultiPoint, Point, Polygon, mapping
+
+from model.angles import bearing_to_math, deg_to_rad, rad_to_deg
+from model.boat import BoatParams
+from model.controller import ControllerParams
+from verify.errors import InputError
+from verify.geography import Projection, read_land
+from verify.raster import Raster, build_raster
+from verify.tomlread import Table, load_toml
+
+FRAMES = ("local", "lonlat")
+DEFAULT_RESOLUTION_M = 25.0
+DEFAULT_HULL_MARGIN_M = 5.0
+DUPLICATE_TOL_M = 1e-6
+
+# Controller settings in a mission file: key -> (parameter, file unit -> model unit, bounds).
+_deg, _same = deg_to_rad, float
+CONTROLLER_KEYS = {
+    "rudder_gain": ("rudder_gain", _same, dict(min=0.0, min_open=True)),
+    "rudder_max_deg": ("rudder_max", _deg, dict(min=0.0, min_open=True, max=90.0)),
+    "sheet_min_deg": ("sheet_min", _deg, dict(min=0.0, max=90.0)),
+    "sheet_max_deg": ("sheet_max", _deg, dict(min=0.0, min_open=True, max=90.0)),
+    "sweep_n": ("sweep_n", int, None),
+    "climb_delta_deg": ("climb_delta", _deg, dict(min=0.0, min_open=True, max=45.0)),
+    "sail_on_course_deg": ("sail_on_course", _deg, dict(min=0.0, min_open=True, max=180.0)),
+    "sail_settle_s": ("sail_settle", _same, dict(min=0.0)),
+    "sail_dwell_s": ("sail_dwell", _same, dict(min=0.0, min_open=True)),
+    "check_grace_s": ("check_grace", _same, dict(min=0.0)),
+    "check_window_s": ("check_window", _same, dict(min=0.0, min_open=True)),
+    "check_tol_deg": ("check_tol", _deg, dict(min=0.0, min_open=True, max=180.0)),
+}
+# Boat parameters p1..p11 and their bounds (friction and wave torque may be 0).
+BOAT_BOUNDS = {f"p{i}": dict(min=0.0) for i in range(1, 12)}
+for _k in ("p4", "p5", "p9", "p10"):
+    BOAT_BOUNDS[_k] = dict(min=0.0, min_open=True)
+
+
+@dataclass(frozen=True)
+class Site:
+    name: str
+    point: tuple[float, float]  # local metric (m)
+    headings_deg: tuple[float, ...]  # compass bearings, in order
+    given: tuple[float, float]  # as written in the file (x, y or lon, lat)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission, everything in the local metric frame (x east, y north, m)."""
+
+    name: str
+    path: Path
+    frame: str  # "local" | "lonlat"
+    origin: tuple[float, float] | None  # (lon, lat) of the local frame's origin
+    land: object  # shapely (Multi)Polygon
+    area: Polygon
+    start: tuple[float, float]
+    start_heading_deg: float | None
+    start_jitter_m: float
+    target: tuple[float, float]
+    target_radius_m: float
+    sites: tuple[Site, ...]
+    resolution_m: float
+    hull_margin_m: float
+    boat: BoatParams
+    controller: ControllerParams
+    sha256: str  # of the mission file and the land file it names
+    files: tuple[Path, ...] = field(default=())
+
+
+@dataclass(frozen=True)
+class CompiledMission:
+    """What the engine and the reports use (arrays in the model's convention)."""
+
+    mission: Mission
+    points: np.ndarray  # [S, 2] reference points (m)
+    headings: np.ndarray  # [S, H] headings (rad, math convention), 0-padded past counts
+    counts: np.ndarray  # [S] int32
+    cells: tuple  # [S] shapely Polygons: Voronoi cells clipped to the area
+    land_sdf: Raster  # signed distance to land (m), > 0 in water
+    area_sdf: Raster  # signed distance to the area's edge (m), > 0 inside
+    compile_s: float
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.mission.sites]
+
+
+# --- loading and validation -------------------------------------------------------------
+
+
+def _file_hash(paths) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(Path(p).read_bytes())
+    return h.hexdigest()
+
+
+def load_mission(path) -> Mission:
+    """Read and validate a mission file. Raises `InputError` on the first problem."""
+    path = Path(path)
+    doc = Table(load_toml(path), path)
+
+    meta = doc.table("mission", required=True)
+    name = meta.string("name", required=True)
+    frame = meta.string("frame", default="local", choices=FRAMES)
+    origin = meta.point("origin")
+    meta.done()
+
+    geo = frame == "lonlat"
+
+    def check_lonlat(t: Table, key: str, p):
+        if geo and not (-180.0 <= p[0] <= 180.0 and -90.0 <= p[1] <= 90.0):
+            raise t.error(key, f"not a longitude, latitude pair in degrees: {p}")
+        return p
+
+    if origin is not None:
+        if not geo:
+            raise meta.error(
+                "origin", "only for frame = 'lonlat' (a local frame is its own origin)"
+            )
+        check_lonlat(meta, "origin", origin)
+
+    area_t = doc.table("area", required=True)
+    poly, bbox = area_t.points("polygon"), area_t.numbers("bbox", length=4)
+    if (poly is None) == (bbox is None):
+        raise area_t.error("polygon", "give either polygon = [[x, y], ...] or bbox = [W, S, E, N]")
+    area_t.done()
+    if bbox is not None:
+        w, s, e, n = bbox
+        if not (w < e and s < n):
+            raise area_t.error("bbox", f"need W < E and S < N, got {bbox}")
+        poly = [(w, s), (e, s), (e, n), (w, n)]
+    area_key = "polygon" if bbox is None else "bbox"
+    for i, p in enumerate(poly):
+        check_lonlat(area_t, f"{area_key}[{i}]", p)
+    area_given = Polygon(poly)
+    if not area_given.is_valid or area_given.area <= 0:
+        raise area_t.error(
+            area_key, f"not a simple polygon: {shapely.validation.explain_validity(area_given)}"
+        )
+
+    proj = None
+    if geo:
+        c = area_given.centroid
+        proj = Projection(*(origin if origin is not None else (c.x, c.y)))
+        origin = proj.origin
+
+    def local(p):
+        return tuple(map(float, proj.to_local(*p))) if proj else (float(p[0]), float(p[1]))
+
+    area = proj.geometry(area_given) if proj else area_given
+
+    map_t = doc.table("map")
+    land_name = map_t.string("land")
+    resolution = map_t.number("resolution_m", DEFAULT_RESOLUTION_M, min=0.0, min_open=True)
+    margin = map_t.number("hull_margin_m", DEFAULT_HULL_MARGIN_M, min=0.0)
+    map_t.done()
+    files = [path]
+    land = shapely.MultiPolygon()
+    if land_name is not None:
+        land_path = (path.parent / land_name).resolve()
+        land_given = read_land(land_path, "map.land")
+        if geo:
+            c = shapely.get_coordinates(land_given)
+            if len(c) and ((np.abs(c[:, 0]) > 180).any() or (np.abs(c[:, 1]) > 90).any()):
+                raise InputError(land_path, "coordinates", "not lon/lat degrees (frame = 'lonlat')")
+        land = proj.geometry(land_given) if proj else land_given
+        files.append(land_path)
+
+    def in_water(t: Table, key: str, p, clearance: float = 0.0, what="point"):
+        pt = Point(p)
+        if not area.covers(pt):
+            raise t.error(key, f"{what} lies outside the operating area")
+        if not land.is_empty:
+            if land.covers(pt):
+                raise t.error(key, f"{what} lies on land")
+            d = land.distance(pt)
+            if d <= clearance:
+                raise t.error(
+                    key, f"{what} is {d:.1f} m from land, within the hull margin of {clearance:g} m"
+                )
+        return p
+
+    start_t = doc.table("start", required=True)
+    start = in_water(
+        start_t,
+        "point",
+        local(check_lonlat(start_t, "point", start_t.point("point", required=True))),
+        margin,
+        "start",
+    )
+    start_heading = start_t.number("heading_deg")
+    jitter = start_t.number("jitter_m", 0.0, min=0.0)
+    start_t.done()
+
+    target_t = doc.table("target", required=True)
+    target = in_water(
+        target_t,
+        "point",
+        local(check_lonlat(target_t, "point", target_t.point("point", required=True))),
+        0.0,
+        "target",
+    )
+    radius = target_t.number("radius_m", required=True, min=0.0, min_open=True)
+    target_t.done()
+
+    sites, seen_names = [], {}
+    for t in doc.tables("sites", required=True):
+        name_i = t.string("name", required=True)
+        if not name_i.strip():
+            raise t.error("name", "must not be empty")
+        if name_i in seen_names:
+            raise t.error("name", f"same name as {seen_names[name_i]}")
+        seen_names[name_i] = t.path
+        given = check_lonlat(t, "point", t.point("point", required=True))
+        p = in_water(t, "point", local(given), 0.0, "reference point")
+        headings = t.numbers("headings_deg", required=True)
+        if len(headings) < 2:
+            raise t.error("headings_deg", f"needs at least 2 headings, got {len(headings)}")
+        t.done()
+        for other in sites:
+            if math.dist(other.point, p) <= DUPLICATE_TOL_M:
+                raise t.error("point", f"same reference point as site {other.name!r}")
+        sites.append(Site(name_i, p, tuple(headings), tuple(given)))
+
+    boat_t = doc.table("boat")
+    boat = BoatParams(
+        **{k: boat_t.number(k, getattr(BoatParams(), k), **b) for k, b in BOAT_BOUNDS.items()}
+    )
+    boat_t.done()
+    controller = _controller(doc.table("controller"))
+    doc.done()
+
+    return Mission(
+        name=name,
+        path=path,
+        frame=frame,
+        origin=origin,
+        land=land,
+        area=area,
+        start=start,
+        start_heading_deg=start_heading,
+        start_jitter_m=jitter,
+        target=target,
+        target_radius_m=radius,
+        sites=tuple(sites),
+        resolution_m=resolution,
+        hull_margin_m=margin,
+        boat=boat,
+        controller=controller,
+        sha256=_file_hash(files),
+        files=tuple(files),
+    )
+
+
+def _controller(t: Table) -> ControllerParams:
+    defaults, values = ControllerParams(), {}
+    for key, (param, conv, bounds) in CONTROLLER_KEYS.items():
+        if bounds is None:  # sweep_n
+            v = t.integer(key, min=2, max=1000)
+        else:
+            v = t.number(key, **bounds)
+        if v is not None:
+            values[param] = conv(v)
+    t.done()
+    cp = defaults._replace(**values)
+    if cp.sheet_max <= cp.sheet_min:
+        raise t.error(
+            "sheet_max_deg", f"must be above sheet_min_deg ({rad_to_deg(cp.sheet_min):g})"
+        )
+    return cp
+
+
+# --- compile ----------------------------------------------------------------------------
+
+
+def voronoi_cells(points: np.ndarray, area: Polygon) -> list:
+    """The Voronoi cell of each point, clipped to the area (same order as the points)."""
+    if len(points) == 1:
+        return [area]
+    regions = shapely.voronoi_polygons(MultiPoint([tuple(p) for p in points]), extend_to=area)
+    cells = []
+    for p in points:
+        pt = Point(p)
+        cell = next(g for g in regions.geoms if g.covers(pt))
+        cells.append(cell.intersection(area))
+    return cells
+
+
+def compile_mission(m: Mission) -> CompiledMission:
+    """Arrays for the engine: headings in radians, cells, clearance rasters. Timed."""
+    t0 = time.perf_counter()
+    points = np.array([s.point for s in m.sites], dtype=np.float64)
+    counts = np.array([len(s.headings_deg) for s in m.sites], dtype=np.int32)
+    headings = np.zeros((len(m.sites), int(counts.max())), dtype=np.float64)
+    for i, s in enumerate(m.sites):
+        headings[i, : counts[i]] = [bearing_to_math(b) for b in s.headings_deg]
+    try:
+        land_sdf = build_raster(m.land, m.area.bounds, m.resolution_m)
+        area_sdf = build_raster(m.area, m.area.bounds, m.resolution_m, sign=-1.0)
+    except ValueError as e:
+        raise InputError(m.path, "map.resolution_m", str(e)) from None
+    return CompiledMission(
+        mission=m,
+        points=points,
+        headings=headings,
+        counts=counts,
+        cells=tuple(voronoi_cells(points, m.area)),
+        land_sdf=land_sdf,
+        area_sdf=area_sdf,
+        compile_s=time.perf_counter() - t0,
+    )
+
+
+# --- geometry for reports ---------------------------------------------------------------
+
+
+def write_geometry(cm: CompiledMission, folder) -> None:
+    """The compiled mission as reports read it: GeoJSON in the local metric frame + JSON.
+
+    Files: land.geojson, area.geojson, cells.geojson (one Feature per site, in order),
+    sites.geojson (reference points with name and headings) and mission.json (frame,
+    origin, start, target, margins, hash). Coordinates are metres, x east, y north, around
+    ``origin`` (lon, lat) for geographic missions.
+    """
+    from verify.atomic import atomic_path
+
+    m = cm.mission
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def feature(geom, **props):
+        return {"type": "Feature", "properties": props, "geometry": mapping(geom)}
+
+    docs = {
+        "land.geojson": [feature(p) for p in getattr(m.land, "geoms", [m.land]) if not p.is_empty],
+        "area.geojson": [feature(m.area)],
+        "cells.geojson": [
+            feature(c, site=i, name=s.name, area_m2=c.area)
+            for i, (c, s) in enumerate(zip(cm.cells, m.sites, strict=True))
+        ],
+        "sites.geojson": [
+            feature(Point(s.point), site=i, name=s.name, headings_deg=list(s.headings_deg))
+            for i, s in enumerate(m.sites)
+        ],
+    }
+    for name, features in docs.items():
+        with atomic_path(folder / name) as tmp:
+            tmp.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    info = {
+        "name": m.name,
+        "frame": m.frame,
+        "origin_lonlat": m.origin,
+        "sha256": m.sha256,
+        "start": m.start,
+        "start_heading_deg": m.start_heading_deg,
+        "start_jitter_m": m.start_jitter_m,
+        "target": m.target,
+        "target_radius_m": m.target_radius_m,
+        "hull_margin_m": m.hull_margin_m,
+        "resolution_m": m.resolution_m,
+        "raster_shape": list(cm.land_sdf.values.shape),
+    }
+    with atomic_path(folder / "mission.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=2))
