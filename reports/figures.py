@@ -92,6 +92,9 @@ def _features(path):
     return [(shape(f["geometry"]), f["properties"]) for f in doc["features"]]
 
 
+WATER = "#eaf3fb"
+
+
 def _fill(ax, geom, **kw):
     for poly in getattr(geom, "geoms", [geom]):
         if poly.is_empty:
@@ -100,7 +103,7 @@ def _fill(ax, geom, **kw):
         ax.fill(np.asarray(x) / 1000, np.asarray(y) / 1000, **kw)
         for hole in poly.interiors:
             hx, hy = hole.xy
-            ax.fill(np.asarray(hx) / 1000, np.asarray(hy) / 1000, color="white", lw=0)
+            ax.fill(np.asarray(hx) / 1000, np.asarray(hy) / 1000, color=WATER, lw=0)
 
 
 def _outline(ax, geom, **kw):
@@ -126,6 +129,8 @@ def mission_map(folder, highlight=(), title=None):
     import json
     from pathlib import Path
 
+    import shapely
+
     folder = Path(folder)
     info = json.loads((folder / "mission.json").read_text())
     land = _features(folder / "land.geojson")
@@ -138,23 +143,19 @@ def mission_map(folder, highlight=(), title=None):
     width = 11.0
     height = min(max(width * (maxy - miny) / (maxx - minx), 4.5), 11.0) + 1.2
     fig, ax = plt.subplots(figsize=(width, height))
-    ax.set_facecolor("#eaf3fb")
+    ax.set_facecolor(WATER)
     for geom, _ in land:
         _fill(ax, geom, color="#d9cfb8", ec="#6b5b3e", lw=0.6, zorder=1)
+    edges = shapely.union_all([g.boundary for g, _ in cells])  # each shared edge once
+    for line in getattr(edges, "geoms", [edges]):
+        x, y = line.xy
+        ax.plot(np.asarray(x) / 1000, np.asarray(y) / 1000, color="#c0392b", lw=1.0, zorder=3)
     for geom, props in cells:
-        hot = props["name"] in highlight
-        _outline(
-            ax,
-            geom,
-            color="tab:red" if hot else "#c0392b",
-            lw=2.5 if hot else 0.9,
-            ls="-" if hot else (0, (4, 3)),
-            alpha=1.0 if hot else 0.8,
-            zorder=3,
-        )
+        if props["name"] in highlight:
+            _outline(ax, geom, color="red", lw=2.5, zorder=4)
     _outline(ax, area, color="tab:blue", lw=1.4, ls="--", zorder=2, label="operating area")
 
-    arrow_len = 0.06 * span / 1000
+    arrow_len = 0.045 * span / 1000
     for geom, props in sites:
         x, y = geom.x / 1000, geom.y / 1000
         ax.plot(x, y, "o", ms=7, mfc="white", mec="#c0392b", mew=2, zorder=6)
@@ -181,13 +182,16 @@ def mission_map(folder, highlight=(), title=None):
                 zorder=7,
                 bbox=dict(boxstyle="circle,pad=0.15", fc="white", ec="none", alpha=0.8),
             )
+        # the name goes above or below the point, on the side the arrows point least
+        north = np.mean([_bearing_vector(b)[1] for b in props["headings_deg"]])
+        below = north >= 0.0
         ax.text(
             x,
-            y - 0.035 * span / 1000,
+            y + (-0.3 if below else 0.3) * arrow_len,
             props["name"],
             fontsize=9,
             ha="center",
-            va="top",
+            va="top" if below else "bottom",
             zorder=7,
             bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.6", alpha=0.85),
         )
@@ -206,7 +210,7 @@ def mission_map(folder, highlight=(), title=None):
     )
     ax.plot(tx, ty, "*", ms=16, color="gold", mec="k", zorder=9, label="target")
     ax.plot([], [], "o", mfc="white", mec="#c0392b", mew=2, label="reference point")
-    ax.plot([], [], color="#c0392b", ls=(0, (4, 3)), label="Voronoi cell")
+    ax.plot([], [], color="#c0392b", lw=1.0, label="Voronoi cell edge")
     ax.plot([], [], color="#a02020", marker=">", label="heading (1 = tried first)")
 
     pad = 0.03 * span / 1000

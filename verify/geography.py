@@ -16,9 +16,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +62,9 @@ def parse_bbox(text: str) -> tuple[float, float, float, float]:
     try:
         w, s, e, n = (float(v) for v in text.split(","))
     except ValueError:
-        raise InputError(COMMAND_LINE, "--bbox", f"expected W,S,E,N in degrees, got {text!r}")
+        raise InputError(
+            COMMAND_LINE, "--bbox", f"expected W,S,E,N in degrees, got {text!r}"
+        ) from None
     if not all(np.isfinite([w, s, e, n])):
         raise InputError(COMMAND_LINE, "--bbox", f"not finite: {text!r}")
     if not (-180.0 <= w < e <= 180.0 and -90.0 <= s < n <= 90.0):

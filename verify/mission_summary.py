@@ -16,17 +16,20 @@ def summary_lines(cm: CompiledMission) -> list[str]:
     r = cm.land_sdf.values
     n_land = len(getattr(m.land, "geoms", [m.land])) if not m.land.is_empty else 0
     unit = "lon, lat" if m.frame == "lonlat" else "x, y m"
+    origin = f", origin lon {m.origin[0]:.5f} lat {m.origin[1]:.5f}" if m.origin else ""
+    heading = f", heading {m.start_heading_deg:g} deg" if m.start_heading_deg is not None else ""
+    jitter = f", jitter {m.start_jitter_m:g} m" if m.start_jitter_m else ""
+    point_col = f"point ({unit})"
     lines = [
         f"mission {m.name!r} ({m.path}): valid",
-        f"  frame {m.frame}"
-        + (f", origin lon {m.origin[0]:.5f} lat {m.origin[1]:.5f}" if m.origin else ""),
-        f"  operating area {m.area.area / 1e6:.2f} km2, {n_land} land polygon(s), hull margin {m.hull_margin_m:g} m",
-        f"  clearance raster {r.shape[1]} x {r.shape[0]} at {m.resolution_m:g} m ({r.nbytes / 1e6:.1f} MB), compiled in {cm.compile_s:.2f} s",
-        f"  start ({_fmt_point(m, _given(m, m.start))})"
-        + (f", heading {m.start_heading_deg:g} deg" if m.start_heading_deg is not None else "")
-        + (f", jitter {m.start_jitter_m:g} m" if m.start_jitter_m else ""),
+        f"  frame {m.frame}{origin}",
+        f"  operating area {m.area.area / 1e6:.2f} km2, {n_land} land polygon(s),"
+        f" hull margin {m.hull_margin_m:g} m",
+        f"  clearance raster {r.shape[1]} x {r.shape[0]} at {m.resolution_m:g} m"
+        f" ({r.nbytes / 1e6:.1f} MB), compiled in {cm.compile_s:.2f} s",
+        f"  start ({_fmt_point(m, _given(m, m.start))}){heading}{jitter}",
         f"  target ({_fmt_point(m, _given(m, m.target))}), arrival radius {m.target_radius_m:g} m",
-        f"  {'#':>2}  {'site':<22} {'point (' + unit + ')':<24} {'cell km2':>9}  headings (deg, in order)",
+        f"  {'#':>2}  {'site':<22} {point_col:<24} {'cell km2':>9}  headings (deg, in order)",
     ]
     for i, (s, cell) in enumerate(zip(m.sites, cm.cells, strict=True)):
         hd = ", ".join(f"{h:g}" for h in s.headings_deg)
