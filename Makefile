@@ -14,9 +14,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job on the embedded default: the polar of the paper's boat.
+# The main job on the embedded defaults: the polar of the paper's boat, the Brest Gulf mission.
 demo: $(STAMP)
 	$(VENV)/bin/sailverify polar --wind-speed 1 --out $(OUT)/polar/polar.csv --plot $(OUT)/polar/polar.png
+	$(VENV)/bin/sailverify mission check campaigns/brest_gulf/mission.toml
+	$(VENV)/bin/sailverify mission show campaigns/brest_gulf/mission.toml --out $(OUT)/brest_gulf/mission.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2

@@ -170,7 +170,8 @@ def load_mission(path) -> Mission:
     def local(p):
         return tuple(map(float, proj.to_local(*p))) if proj else (float(p[0]), float(p[1]))
 
-    area = proj.geometry(area_given) if proj else area_given
+    # densified first, so that a box's edges follow the parallels and meridians
+    area = proj.geometry(shapely.segmentize(area_given, 0.002)) if proj else area_given
 
     map_t = doc.table("map")
     land_name = map_t.string("land")

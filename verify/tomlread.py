@@ -80,6 +80,10 @@ class Table:
         self.used.add(key)
         if key not in self.data:
             if required:
+                # a missing key is most often a misspelt one: name the one that is there
+                close = difflib.get_close_matches(key, [k for k in self.data if k not in self.used])
+                if close:
+                    raise self.error(close[0], f"unknown key; did you mean {key!r}?")
                 raise self.error(key, "missing")
             return default, False
         return self.data[key], True
