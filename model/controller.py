@@ -21,7 +21,9 @@ table and the controller parameters; there is no wind anywhere in its signature.
    the turn, not the sheet: a departure from the paper's text, which leaves it open.) Then a
    sequence of trials: a trial holds one sheet value for ``sail_settle`` seconds (the boat's
    speed settles; the hull's time constant is p9/p2 = 10 s), then measures the GPS velocity
-   along the target heading over the next ``sail_dwell`` seconds. Phase SWEEP tries
+   along the target heading over the next ``sail_dwell`` seconds: the least-squares slope of
+   the progress along the target against time, over every fix of the dwell (a few metres of
+   GPS noise would swamp a two-point difference at these speeds). Phase SWEEP tries
    ``sweep_n`` evenly spaced sheet values from ``sheet_min`` to ``sheet_max`` and keeps the
    best. Then hill climbing: phase TRY holds best +- ``climb_delta``; a faster trial becomes
    the new best (same direction again), a slower one flips the direction and goes to phase
@@ -36,9 +38,9 @@ Sensor faults (what we chose):
 
 * No GPS fix: the site, the course check and the sail search hold. Their timers
   (``check_t``, ``trial_t``) pause, so a window or a trial always spans the stated amount of
-  time *with* GPS. The speed of a trial is the displacement between two fixes divided by
-  the real time between them (``mark_age`` always runs), so an outage inside a trial does
-  not bias it. The commands keep being issued (the sheet stays where the search has it).
+  time *with* GPS. The speed of a trial is fitted against real time (``mark_age`` always
+  runs), so an outage inside a trial does not bias it. The commands keep being issued
+  (the sheet stays where the search has it).
 * No compass: the rudder holds its last command; everything else goes on.
 
 All timers are in seconds, all angles in radians (math convention), positions in metres.
@@ -68,9 +70,9 @@ class Lookup(NamedTuple):
 class ControllerParams(NamedTuple):
     """Every number of the on-board controller, with its default and unit."""
 
-    rudder_gain: float = 1.0  # proportional gain (rad of rudder per rad of heading error)
+    rudder_gain: float = 3.0  # proportional gain (rad of rudder per rad of heading error)
     rudder_max: float = math.pi / 4  # rudder saturation (rad); past 45 deg the rudder loses torque
-    sheet_min: float = 0.0  # smallest mainsheet length tried (rad of sail angle)
+    sheet_min: float = deg_to_rad(15.0)  # smallest mainsheet tried (rad); 0 would spin the boat
     sheet_max: float = math.pi / 3  # largest mainsheet length tried (rad); see below
     sweep_n: int = 7  # sheet values of the global sweep (>= 2), evenly spaced
     climb_delta: float = 0.05  # hill-climbing step (rad)
@@ -96,6 +98,11 @@ class ControllerState(NamedTuple):
     mark_x: jnp.ndarray  # fix at the start of the speed measurement (m)
     mark_y: jnp.ndarray
     mark_age: jnp.ndarray  # real time since that fix (s)
+    fit_n: jnp.ndarray  # least-squares sums over the fixes since the mark: count,
+    fit_t: jnp.ndarray  # sum of times (s),
+    fit_tt: jnp.ndarray  # sum of squared times (s^2),
+    fit_p: jnp.ndarray  # sum of progress along the target (m),
+    fit_tp: jnp.ndarray  # sum of time * progress (m s)
     check_t: jnp.ndarray  # GPS time of the course check (s); < 0 during the grace period
     check_x: jnp.ndarray  # course checkpoint (m)
     check_y: jnp.ndarray
@@ -136,6 +143,11 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         mark_x=zero,
         mark_y=zero,
         mark_age=zero,
+        fit_n=zero + 1.0,
+        fit_t=zero,
+        fit_tt=zero,
+        fit_p=zero,
+        fit_tp=zero,
         check_t=zero - cp.check_grace,
         check_x=zero,
         check_y=zero,
@@ -166,21 +178,45 @@ def rudder_law(e, cp: ControllerParams):
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
 
 
+FIT = ("fit_n", "fit_t", "fit_tt", "fit_p", "fit_tp")
+FIT_START = (1.0, 0.0, 0.0, 0.0, 0.0)  # the mark itself: one fix at t = 0, p = 0
+
+
+def _fitted_speed(n, st, stt, sp, stp, p, age, dt):
+    """Least-squares slope of progress against time over the fixes since the mark (m/s).
+
+    With fewer than two distinct times (a dwell shorter than a tick) it falls back to the
+    two-point speed.
+    """
+    den = n * stt - st * st
+    two_point = p / jnp.maximum(age, dt)
+    return jnp.where(den > 0.0, (n * stp - st * sp) / jnp.where(den > 0.0, den, 1.0), two_point)
+
+
 def _sail_search(cs: ControllerState, fix, gx, gy, target, on_course, restart, cp, dt):
     """Advance the sail search by one tick. Returns the updated search fields as a dict."""
     waiting = cs.phase == WAIT
     start = waiting & fix & on_course  # on course at last: the sweep begins at this fix
     trial_t = jnp.where(fix & ~waiting, cs.trial_t + dt, cs.trial_t)
     mark_age = cs.mark_age + dt
+    # this fix's progress along the target since the mark, and its time (s)
+    p = (gx - cs.mark_x) * jnp.cos(target) + (gy - cs.mark_y) * jnp.sin(target)
+    take = fix & ~waiting
+    fit = [
+        cs.fit_n + jnp.where(take, 1.0, 0.0),
+        cs.fit_t + jnp.where(take, mark_age, 0.0),
+        cs.fit_tt + jnp.where(take, mark_age * mark_age, 0.0),
+        cs.fit_p + jnp.where(take, p, 0.0),
+        cs.fit_tp + jnp.where(take, mark_age * p, 0.0),
+    ]
     settled = fix & ~waiting & (cs.trial_t < cp.sail_settle) & (trial_t >= cp.sail_settle)
     mark_x = jnp.where(settled, gx, cs.mark_x)
     mark_y = jnp.where(settled, gy, cs.mark_y)
     mark_age = jnp.where(settled, 0.0, mark_age)
+    fit = [jnp.where(settled, f0, f) for f, f0 in zip(fit, FIT_START, strict=True)]
 
     done = fix & ~waiting & (trial_t >= cp.sail_settle + cp.sail_dwell)
-    speed = ((gx - mark_x) * jnp.cos(target) + (gy - mark_y) * jnp.sin(target)) / jnp.maximum(
-        mark_age, dt
-    )
+    speed = _fitted_speed(*fit, p, mark_age, dt)
     held = sheet_command(cs, cp)
     better = speed > cs.best_speed
     in_sweep, in_try = cs.phase == SWEEP, cs.phase == TRY
@@ -206,6 +242,7 @@ def _sail_search(cs: ControllerState, fix, gx, gy, target, on_course, restart, c
         mark_x=jnp.where(next_trial, gx, mark_x),
         mark_y=jnp.where(next_trial, gy, mark_y),
         mark_age=jnp.where(next_trial, 0.0, mark_age),
+        **{k: jnp.where(next_trial, f0, f) for k, f, f0 in zip(FIT, fit, FIT_START, strict=True)},
     )
     # A heading change restarts the search: wait for the boat to come on course, holding
     # the trim it had (best_sheet is kept), then sweep.
@@ -219,6 +256,7 @@ def _sail_search(cs: ControllerState, fix, gx, gy, target, on_course, restart, c
         mark_x=gx,
         mark_y=gy,
         mark_age=0.0,
+        **dict(zip(FIT, FIT_START, strict=True)),
     )
     return {k: jnp.where(restart, reset[k], v).astype(v.dtype) for k, v in new.items()}
 

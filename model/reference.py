@@ -117,6 +117,7 @@ def controller_init(cp):
         "mark_x": 0.0,
         "mark_y": 0.0,
         "mark_age": 0.0,
+        **_fit_start(),
         "check_t": -cp["check_grace"],
         "check_x": 0.0,
         "check_y": 0.0,
@@ -137,6 +138,25 @@ def held_sheet(c, cp):
     return c["best_sheet"]
 
 
+def _fit_start():
+    """Least-squares sums holding just the mark: one fix at t = 0 with progress 0."""
+    return {"fit_n": 1.0, "fit_t": 0.0, "fit_tt": 0.0, "fit_p": 0.0, "fit_tp": 0.0}
+
+
+def _mark(c, gx, gy):
+    c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+    c.update(_fit_start())
+
+
+def _fitted_speed(c, p, dt):
+    """Slope of progress against time since the mark; two-point if it cannot be fitted."""
+    n, st, stt = c["fit_n"], c["fit_t"], c["fit_tt"]
+    den = n * stt - st * st
+    if den > 0.0:
+        return (n * c["fit_tp"] - st * c["fit_p"]) / den
+    return p / max(c["mark_age"], dt)
+
+
 def _restart_search(c, gx, gy):
     # best_sheet is kept: it is the trim held while the boat turns onto the new heading.
     c.update(
@@ -145,10 +165,8 @@ def _restart_search(c, gx, gy):
         climb_dir=1.0,
         best_speed=-math.inf,
         trial_t=0.0,
-        mark_x=gx,
-        mark_y=gy,
-        mark_age=0.0,
     )
+    _mark(c, gx, gy)
 
 
 def controller_step(c, r, table, cp, dt):
@@ -210,17 +228,22 @@ def controller_step(c, r, table, cp, dt):
             if fix and r["compass_ok"] and abs(error) <= cp["sail_on_course"]:
                 c["phase"] = SWEEP
                 c["trial_t"] = 0.0
-                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+                _mark(c, gx, gy)
         elif fix:
+            # progress along the target since the mark, fitted against real time
+            t = c["mark_age"]
+            p = (gx - c["mark_x"]) * math.cos(target) + (gy - c["mark_y"]) * math.sin(target)
+            c["fit_n"] += 1.0
+            c["fit_t"] += t
+            c["fit_tt"] += t * t
+            c["fit_p"] += p
+            c["fit_tp"] += t * p
             prev = c["trial_t"]
             c["trial_t"] = prev + dt
             if prev < cp["sail_settle"] <= c["trial_t"]:
-                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+                _mark(c, gx, gy)
             if c["trial_t"] >= cp["sail_settle"] + cp["sail_dwell"]:
-                along = (gx - c["mark_x"]) * math.cos(target) + (gy - c["mark_y"]) * math.sin(
-                    target
-                )
-                speed = along / max(c["mark_age"], dt)
+                speed = _fitted_speed(c, p, dt)
                 sheet = held_sheet(c, cp)
                 if c["phase"] == SWEEP:
                     if speed > c["best_speed"]:
@@ -238,7 +261,7 @@ def controller_step(c, r, table, cp, dt):
                     c["best_speed"] = speed
                     c["phase"] = TRY
                 c["trial_t"] = 0.0
-                c["mark_x"], c["mark_y"], c["mark_age"] = gx, gy, 0.0
+                _mark(c, gx, gy)
 
     # Rudder.
     if r["compass_ok"] and site >= 0:

@@ -265,3 +265,14 @@ def _north_arrow(ax):
         arrowprops=dict(arrowstyle="-|>", lw=2, color="k"),
         zorder=10,
     )
+
+
+def track_figure(mission_folder, trace, title: str):
+    """One scenario's track over the mission map, coloured by time."""
+    fig = mission_map(mission_folder, title=title)
+    ax = fig.axes[0]
+    x, y = np.asarray(trace["x_m"]) / 1000, np.asarray(trace["y_m"]) / 1000
+    sc = ax.scatter(x, y, c=np.asarray(trace["t_s"]) / 60, s=1.5, cmap="viridis", zorder=11)
+    ax.plot(x[-1:], y[-1:], "X", color="k", ms=10, zorder=12)
+    fig.colorbar(sc, ax=ax, shrink=0.7, label="time (min)")
+    return fig

@@ -105,6 +105,23 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
     coin = u(0, 1)
     exact_trial = np.where(coin < 0.5, on_edge(trial_end), on_edge(cp.sail_settle))
     exact_check = np.where(coin < 0.5, cp.check_window - 0.5, -0.5)
+    # least-squares sums of the fixes since the mark: k fixes at times up to mark_age,
+    # moving at some speed along the target with GPS-like noise (k = 1: just the mark)
+    mark_age = u(0.0, 30.0)
+    k = rng.integers(1, 120, n)
+    idx = np.arange(120)[None, :]
+    times = np.where(idx < k[:, None], mark_age[:, None] * idx / np.maximum(k[:, None] - 1, 1), 0.0)
+    prog = np.where(
+        idx < k[:, None], rng.normal(2.0, 1.0, (n, 1)) * times + rng.normal(0, 2, (n, 120)), 0.0
+    )
+    prog[:, 0] = 0.0
+    fit = dict(
+        fit_n=f(k.astype(float)),
+        fit_t=f(times.sum(1)),
+        fit_tt=f((times * times).sum(1)),
+        fit_p=f(prog.sum(1)),
+        fit_tp=f((times * prog).sum(1)),
+    )
     ctrl = ControllerState(
         site=site.astype(np.int32),
         heading_idx=(rng.integers(0, 1 << 20, n) % count).astype(np.int32),
@@ -126,7 +143,8 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         ),
         mark_x=f(x + rng.normal(0, 30, n)),
         mark_y=f(y + rng.normal(0, 30, n)),
-        mark_age=f(u(0.0, 30.0)),
+        mark_age=f(mark_age),
+        **fit,
         check_t=f(
             np.where(
                 exact,

@@ -140,7 +140,8 @@ def _sail_run(optimum_of_time, n_ticks, dt=0.5):
 def test_sail_sweep_finds_the_best_sheet_without_wind_knowledge():
     best, s = _sail_run(lambda t: 0.7, 7 * 6 + 2)  # 7 trials of 3 s at dt 0.5
     assert int(s.phase) != SWEEP and int(s.phase) != WAIT
-    grid = np.linspace(0.0, math.pi / 3, 7)
+    cp = ControllerParams()
+    grid = np.linspace(cp.sheet_min, cp.sheet_max, cp.sweep_n)
     assert best[-1] == pytest.approx(grid[np.argmin(np.abs(grid - 0.7))])
 
 

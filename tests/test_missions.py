@@ -192,3 +192,13 @@ def test_self_intersecting_land_is_repaired_with_a_warning(tmp_path, capsys):
         and "make_valid" in err
         and "Self-intersection" in err
     )
+
+
+def test_brest_gulf_sites_have_headings_more_than_60_degrees_apart():
+    from verify.mission import load_mission
+
+    m = load_mission(SHIPPED[0])
+    assert len(m.sites) == 6
+    for s in m.sites:
+        a, b = s.headings_deg[:2]
+        assert abs((a - b + 180.0) % 360.0 - 180.0) > 60.0, s.name

@@ -8,6 +8,7 @@ from scipy.optimize import fsolve
 
 from model import reference
 from model.boat import BoatParams
+from model.controller import ControllerParams
 from model.polar import no_go_angle, polar_table, steady_state
 from verify.cli import main
 
@@ -66,19 +67,21 @@ def test_speed_scales_with_wind_and_trim_does_not():
 
 def test_without_sail_torque_the_polar_is_analytic():
     # p6 = p7 = 0: the sail makes no yaw torque, the rudder stays at 0, and the best sheet
-    # is half the wind angle: v = (p4/p2) a sin^2(twa/2); past 2 * sheet_max the sheet is
-    # capped: v = (p4/p2) a sin(twa - sheet_max) sin(sheet_max).
+    # is half the wind angle: v = (p4/p2) a sin^2(twa/2), within the sheet's range
+    # (clipped: v = (p4/p2) a sin(twa - u2) sin(u2)).
     p = P._replace(p6=0.0, p7=0.0)
-    smax = math.pi / 3
-    for twa_deg in (30, 60, 100, 150, 180):
+    cp = ControllerParams()
+    smin, smax = cp.sheet_min, cp.sheet_max
+    for twa_deg in (20, 30, 60, 100, 150, 180):
         twa = twa_deg * DEG
         s = steady_state(twa, 2.0, p)
-        u2 = min(twa / 2, smax)
+        u2 = min(max(twa / 2, smin), smax)
         expect = p.p4 / p.p2 * 2.0 * math.sin(twa - u2) * math.sin(u2)
         assert s.rudder == pytest.approx(0.0, abs=1e-12)
         assert s.speed == pytest.approx(expect, rel=1e-5)
         assert s.sheet == pytest.approx(u2, abs=0.06 * DEG)
-    assert no_go_angle(1.0, p) < 1 * DEG
+    # and the sail fills as soon as the wind angle exceeds the smallest sheet
+    assert no_go_angle(1.0, p) == pytest.approx(smin, abs=0.1 * DEG)
 
 
 def test_no_go_half_angle_is_the_edge_of_the_steady_states():

@@ -167,6 +167,112 @@ def map_extract(bbox: str, out: Path):
     return 0
 
 
+@cli.command()
+@click.argument("campaign_file", metavar="CAMPAIGN", type=click.Path(path_type=Path))
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Results folder."
+)
+@click.option("--scenarios", type=click.IntRange(min=1), help="Override the number of scenarios.")
+@click.option("--seed", type=click.IntRange(min=0, max=2**31 - 1), help="Override the seed.")
+@click.option("--chunk-size", type=click.IntRange(min=1), help="Scenarios per chunk (memory).")
+@click.option("--resume", is_flag=True, help="Finish an interrupted campaign in OUT.")
+@click.option("--force", is_flag=True, help="Discard what OUT holds and start over.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
+    """Run a Monte Carlo campaign into a results folder (Parquet + manifest)."""
+    _use_all_cores()
+    from verify.campaign import load_campaign
+    from verify.runner import run_campaign
+    from verify.summary import outcome_lines
+
+    campaign = load_campaign(campaign_file, scenarios, seed, chunk_size)
+    manifest = run_campaign(
+        campaign,
+        out,
+        resume=resume,
+        force=force,
+        quiet=quiet,
+        log=lambda m: click.echo(m, err=True),
+    )
+    for line in outcome_lines(out, manifest):
+        click.echo(line)
+    return 0
+
+
+@cli.command()
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--scenario", type=click.IntRange(min=0), required=True, help="Scenario id.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write the per-step trace (Parquet).",
+)
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Draw the track on the mission map (.png, .svg or .pdf).",
+)
+def replay(folder, scenario, out, plot):
+    """Re-simulate one scenario of a campaign alone, at full rate."""
+    plot = _figure_path(plot, "--plot")
+    from verify.atomic import atomic_path
+    from verify.runner import replay_scenario
+
+    row, replayed, trace, campaign, cm = replay_scenario(folder, scenario)
+    click.echo(
+        f"scenario {scenario}: wind from {row['wind_from_deg']:.1f} deg at "
+        f"{row['wind_speed_mps']:.3f} m/s"
+    )
+    click.echo(
+        f"  campaign: {row['outcome']} at {row['end_time_s']:.1f} s, "
+        f"min clearance {row['min_clearance_m']:.1f} m"
+    )
+    click.echo(
+        f"  replay:   {replayed['outcome']} at {replayed['end_time_s']:.1f} s, "
+        f"min clearance {replayed['min_clearance_m']:.1f} m ({len(trace)} steps)"
+    )
+    if out is not None:
+        with atomic_path(out) as tmp:
+            trace.to_parquet(tmp, index=False)
+        click.echo(f"wrote {out}")
+    if plot is not None:
+        from reports.figures import save_figure, track_figure
+
+        fig = track_figure(
+            Path(folder) / "mission",
+            trace,
+            f"scenario {scenario}: "
+            f"{replayed['outcome']} at {replayed['end_time_s']:.0f} s, wind from "
+            f"{row['wind_from_deg']:.0f} deg",
+        )
+        with atomic_path(plot) as tmp:
+            save_figure(fig, plot, tmp)
+        click.echo(f"wrote {plot}")
+    same = (
+        replayed["outcome"] == row["outcome"]
+        and abs(replayed["end_time_s"] - row["end_time_s"]) < 1e-6
+    )
+    return 0 if same else 1
+
+
+def _use_all_cores() -> None:
+    """One XLA host device per core, so that a chunk is sharded over all of them.
+
+    Must run before JAX is first imported; the persistent cache avoids recompiling the
+    chunk function in every run.
+    """
+    import os
+
+    if "jax" in sys.modules:
+        return
+    n = os.cpu_count() or 1
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+    cache = os.path.join(os.path.expanduser("~"), ".cache", "sailverify", "jax")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+
+
 def _print_polar(table, no_go_deg: float, wind_speed: float) -> None:
     click.echo(f"Polar of the paper's boat, wind speed a = {wind_speed:g} m/s")
     click.echo(

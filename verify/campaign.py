@@ -1,0 +1,314 @@
+"""Campaigns: the TOML file, its distributions, and reproducible per-scenario sampling.
+
+A campaign names a mission and says how many scenarios to run and how each varied
+quantity is distributed. See ``docs/campaigns.md`` for the format. A distribution is
+written as a number (fixed), ``[lo, hi]`` (uniform) or ``{ choice = [a, b, ...] }``.
+
+Randomness (DESIGN.md): one root key per campaign from its seed; scenario ``i`` draws
+everything from ``fold_in(root, i)``, split into named streams, so a scenario's
+parameters and noise do not depend on the chunk size, the device count or the order in
+which chunks run, and any scenario can be replayed alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.angles import bearing_to_math, deg_to_rad, wind_from_to_psi
+from verify.mission import CONTROLLER_KEYS, Mission, load_mission
+from verify.tomlread import Table, load_toml
+
+# Named random streams of a scenario (fold_in indices under the scenario's key).
+STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5}
+
+
+@dataclass(frozen=True)
+class Dist:
+    """A distribution over one quantity: fixed, uniform on [lo, hi], or a uniform choice."""
+
+    kind: str  # "fixed" | "uniform" | "choice"
+    values: tuple[float, ...]
+
+    def describe(self):
+        if self.kind == "fixed":
+            return self.values[0]
+        if self.kind == "uniform":
+            return list(self.values)
+        return {"choice": list(self.values)}
+
+
+# Varied quantities: (table, key in the file) -> (column in the results, bounds).
+# Units are in the names; the conversion to the model happens in `scenario_params`.
+QUANTITIES = {
+    ("wind", "from_deg"): ("wind_from_deg", {}),
+    ("wind", "speed_mps"): ("wind_speed_mps", dict(min=0.0)),
+    ("wind", "shift_sigma_deg"): ("wind_shift_sigma_deg", dict(min=0.0, max=90.0)),
+    ("wind", "shift_tau_s"): ("wind_shift_tau_s", dict(min=0.0, min_open=True)),
+    ("wind", "gust_sigma_mps"): ("wind_gust_sigma_mps", dict(min=0.0)),
+    ("wind", "gust_tau_s"): ("wind_gust_tau_s", dict(min=0.0, min_open=True)),
+    ("waves", "p11"): ("wave_p11", dict(min=0.0)),
+    ("gps", "sigma_m"): ("gps_sigma_m", dict(min=0.0)),
+    ("gps", "dropout_rate_hz"): ("gps_dropout_rate_hz", dict(min=0.0)),
+    ("gps", "outage_mean_s"): ("gps_outage_mean_s", dict(min=0.0, min_open=True)),
+    ("compass", "sigma_deg"): ("compass_sigma_deg", dict(min=0.0)),
+    ("compass", "bias_deg"): ("compass_bias_deg", dict(min=-180.0, max=180.0)),
+    ("compass", "dropout_rate_hz"): ("compass_dropout_rate_hz", dict(min=0.0)),
+    ("compass", "outage_mean_s"): ("compass_outage_mean_s", dict(min=0.0, min_open=True)),
+    ("start", "offset_m"): ("start_offset_m", dict(min=0.0)),
+    ("start", "heading_deg"): ("start_heading_deg", {}),
+}
+DEFAULTS = {
+    "wind_from_deg": Dist("uniform", (0.0, 360.0)),
+    "wind_speed_mps": Dist("fixed", (0.3,)),
+    "wind_shift_sigma_deg": Dist("fixed", (0.0,)),
+    "wind_shift_tau_s": Dist("fixed", (600.0,)),
+    "wind_gust_sigma_mps": Dist("fixed", (0.0,)),
+    "wind_gust_tau_s": Dist("fixed", (30.0,)),
+    "gps_sigma_m": Dist("fixed", (0.0,)),
+    "gps_dropout_rate_hz": Dist("fixed", (0.0,)),
+    "gps_outage_mean_s": Dist("fixed", (10.0,)),
+    "compass_sigma_deg": Dist("fixed", (0.0,)),
+    "compass_bias_deg": Dist("fixed", (0.0,)),
+    "compass_dropout_rate_hz": Dist("fixed", (0.0,)),
+    "compass_outage_mean_s": Dist("fixed", (10.0,)),
+}
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    path: Path
+    mission: Mission
+    scenarios: int
+    seed: int
+    horizon_s: float
+    dt_s: float
+    chunk_size: int
+    record_every_s: float  # track sample interval, also the noise block (s)
+    dists: dict  # column -> Dist, every varied quantity
+    sha256: str  # of the campaign file and of the mission's files
+
+    @property
+    def horizon_steps(self) -> int:
+        return int(math.ceil(self.horizon_s / self.dt_s - 1e-9))
+
+    @property
+    def block_steps(self) -> int:
+        return max(1, int(round(self.record_every_s / self.dt_s)))
+
+    def resolved(self) -> dict:
+        """Everything that determines the results, as plain JSON (for the manifest)."""
+        return {
+            "name": self.name,
+            "path": str(self.path),
+            "mission": str(self.mission.path),
+            "scenarios": self.scenarios,
+            "seed": self.seed,
+            "horizon_s": self.horizon_s,
+            "dt_s": self.dt_s,
+            "chunk_size": self.chunk_size,
+            "record_every_s": self.record_every_s,
+            "distributions": {k: d.describe() for k, d in self.dists.items()},
+            "sha256": self.sha256,
+        }
+
+
+def _dist(t: Table, key: str, bounds: dict) -> Dist | None:
+    """Read a number, [lo, hi] or {choice = [...]}; every value within ``bounds``."""
+    if not t.has(key):
+        t.used.add(key)
+        return None
+    raw = t.data[key]
+    t.used.add(key)
+    if isinstance(raw, dict):
+        sub = t.table(key)
+        values = sub.numbers("choice", required=True, min_length=1)
+        sub.done()
+        kind = "choice"
+    elif isinstance(raw, list):
+        values = t.numbers(key, length=2)
+        if values[0] > values[1]:
+            raise t.error(key, f"a range [lo, hi] needs lo <= hi, got {values}")
+        kind = "uniform"
+    else:
+        values = [t.number(key)]
+        kind = "fixed"
+    for v in values:
+        t._check_number(key, v, bounds.get("min"), bounds.get("min_open", False), bounds.get("max"))
+    return Dist(kind, tuple(values))
+
+
+def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
+    """Read and validate a campaign file and its mission; overrides come from the CLI."""
+    path = Path(path)
+    doc = Table(load_toml(path), path)
+    c = doc.table("campaign", required=True)
+    name = c.string("name", required=True)
+    mission_name = c.string("mission", required=True)
+    n = c.integer("scenarios", 1000, min=1, max=10**9)
+    s = c.integer("seed", 0, min=0, max=2**31 - 1)
+    horizon = c.number("horizon_s", required=True, min=0.0, min_open=True)
+    dt = c.number("dt_s", 0.1, min=0.0, min_open=True, max=1.0)
+    chunk = c.integer("chunk_size", 1024, min=1, max=1 << 20)
+    record = c.number("record_every_s", 10.0, min=0.0, min_open=True)
+    c.done()
+    if record < dt:
+        raise c.error("record_every_s", f"must be at least dt_s ({dt:g})")
+    mission = load_mission(path.parent / mission_name)
+
+    dists = dict(DEFAULTS)
+    dists["wave_p11"] = Dist("fixed", (mission.boat.p11,))
+    dists["start_offset_m"] = Dist("fixed", (mission.start_jitter_m,))
+    dists["start_heading_deg"] = Dist("fixed", (_default_start_heading(mission),))
+    tables = {}
+    for (table, key), (column, bounds) in QUANTITIES.items():
+        t = tables.setdefault(table, doc.table(table))
+        d = _dist(t, key, bounds)
+        if d is not None:
+            dists[column] = d
+    ctrl = doc.table("controller")
+    for key, (_, _, bounds) in CONTROLLER_KEYS.items():
+        d = _dist(ctrl, key, bounds if bounds is not None else dict(min=2))
+        if d is not None:
+            if key == "sweep_n" and any(v != int(v) for v in d.values):
+                raise ctrl.error(key, "must be whole numbers")
+            dists[f"ctrl_{key}"] = d
+    for t in (*tables.values(), ctrl):
+        t.done()
+    doc.done()
+
+    if scenarios is not None:
+        n = scenarios
+    if seed is not None:
+        s = seed
+    if chunk_size is not None:
+        chunk = chunk_size
+    h = hashlib.sha256(path.read_bytes())
+    h.update(mission.sha256.encode())
+    return Campaign(name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest())
+
+
+def _default_start_heading(m: Mission) -> float:
+    """The mission's start heading, else the first heading of the start's site."""
+    if m.start_heading_deg is not None:
+        return m.start_heading_deg
+    d = [math.dist(m.start, s.point) for s in m.sites]
+    return m.sites[int(np.argmin(d))].headings_deg[0]
+
+
+# --- sampling ---------------------------------------------------------------------------
+
+
+def scenario_keys(seed: int, ids):
+    """Key of each scenario: fold_in(root, id), as a [n] key array."""
+    import jax
+
+    root = jax.random.key(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(root, i))(jax.numpy.asarray(ids, jax.numpy.uint32))
+
+
+def stream(keys, name: str):
+    """A named stream of each scenario's key."""
+    import jax
+
+    return jax.vmap(lambda k: jax.random.fold_in(k, STREAMS[name]))(keys)
+
+
+def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
+    """Every sampled quantity of the scenarios ``ids``, in file units (float64 columns).
+
+    Quantity q of scenario i comes from ``fold_in(params stream of i, q)``: adding a
+    varied quantity, or reordering the file, leaves the others' draws unchanged only if
+    their index is kept, so indices follow the fixed order of QUANTITIES then the
+    controller keys.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    keys = stream(scenario_keys(campaign.seed, ids), "params")
+    out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
+    order = [col for col, _ in QUANTITIES.values()] + [f"ctrl_{k}" for k in CONTROLLER_KEYS]
+    for q, column in enumerate(order):
+        if column not in campaign.dists:
+            continue
+        d = campaign.dists[column]
+        u = np.asarray(
+            jax.vmap(
+                lambda k, q=q: jax.random.uniform(jax.random.fold_in(k, q), dtype=jnp.float32)
+            )(keys),
+            dtype=np.float64,
+        )
+        if d.kind == "fixed":
+            v = np.full(u.shape, d.values[0])
+        elif d.kind == "uniform":
+            v = d.values[0] + (d.values[1] - d.values[0]) * u
+        else:
+            idx = np.minimum((u * len(d.values)).astype(int), len(d.values) - 1)
+            v = np.asarray(d.values)[idx]
+        out[column] = v
+    # The start: uniform in a disc of radius start_offset_m around the mission's start.
+    sk = stream(scenario_keys(campaign.seed, ids), "start")
+    uv = np.asarray(
+        jax.vmap(lambda k: jax.random.uniform(k, (2,), dtype=jnp.float32))(sk), dtype=np.float64
+    )
+    r = out["start_offset_m"] * np.sqrt(uv[:, 0])
+    a = 2.0 * math.pi * uv[:, 1]
+    sx, sy = campaign.mission.start
+    out["start_x_m"] = sx + r * np.cos(a)
+    out["start_y_m"] = sy + r * np.sin(a)
+    return out
+
+
+def scenario_params(campaign: Campaign, cols: dict[str, np.ndarray]):
+    """Model pytrees for a batch: (SimParams without lookup, initial BoatState), numpy [n]."""
+    from model.boat import BoatState
+    from model.controller import ControllerParams
+    from model.environment import WindParams
+    from model.sensors import SensorParams
+
+    m = campaign.mission
+    n = len(cols["scenario_id"])
+    full = lambda v: np.full(n, v, dtype=np.float64)  # noqa: E731
+    boat = m.boat._replace(p11=cols["wave_p11"])
+    boat = type(boat)(*(v if isinstance(v, np.ndarray) else full(v) for v in boat))
+    wind = WindParams(
+        a0=cols["wind_speed_mps"],
+        psi0=wind_from_to_psi(cols["wind_from_deg"]),
+        shift_sigma=deg_to_rad(cols["wind_shift_sigma_deg"]),
+        shift_tau=cols["wind_shift_tau_s"],
+        gust_sigma=cols["wind_gust_sigma_mps"],
+        gust_tau=cols["wind_gust_tau_s"],
+    )
+    sensors = SensorParams(
+        gps_sigma=cols["gps_sigma_m"],
+        gps_dropout_rate=cols["gps_dropout_rate_hz"],
+        gps_outage_mean=cols["gps_outage_mean_s"],
+        compass_sigma=deg_to_rad(cols["compass_sigma_deg"]),
+        compass_bias=deg_to_rad(cols["compass_bias_deg"]),
+        compass_dropout_rate=cols["compass_dropout_rate_hz"],
+        compass_outage_mean=cols["compass_outage_mean_s"],
+    )
+    values = {}
+    for key, (param, conv, _) in CONTROLLER_KEYS.items():
+        col = f"ctrl_{key}"
+        base = getattr(m.controller, param)
+        if col in cols:
+            v = np.array([conv(x) for x in cols[col]])
+        else:
+            v = np.full(n, base)
+        values[param] = v.astype(np.int32) if param == "sweep_n" else v.astype(np.float64)
+    controller = ControllerParams(**values)
+    zero = np.zeros(n)
+    start = BoatState(
+        x=cols["start_x_m"],
+        y=cols["start_y_m"],
+        theta=bearing_to_math(cols["start_heading_deg"]),
+        v=zero,
+        omega=zero,
+    )
+    return boat, wind, sensors, controller, start

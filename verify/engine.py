@@ -1,0 +1,268 @@
+"""The Monte Carlo engine: jit(vmap(scan(step))) over a chunk of scenarios, with checks.
+
+A chunk is a fixed-shape batch of scenarios (padded with inert ones), so every chunk of
+a campaign runs the same compiled program. Time advances in blocks of ``block_steps``
+steps: each block draws its noise from the scenarios' named streams with
+``fold_in(stream, block index)`` (so the noise of a scenario depends only on its id and
+the step, not on the chunk), scans the step over the block, and yields one track sample.
+A segment is a scan over several blocks; the host loop runs segments until every
+scenario has ended, so a chunk stops early.
+
+Checks after every step, from the compiled mission (first match wins, most severe
+first): numerical (a non-finite state), collision (signed distance to land at or below
+the hull margin), escaped (outside the operating area), reached (within the arrival
+radius); at the horizon, what is still sailing is a timeout. A scenario that ended
+freezes: its state and record no longer change.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from model.controller import Lookup
+from model.sensors import SensorNoise
+from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
+from verify.raster import Raster, bilinear
+
+RUNNING, REACHED, COLLISION, ESCAPED, NUMERICAL, TIMEOUT, PADDING = range(7)
+OUTCOMES = {
+    REACHED: "reached",
+    COLLISION: "collision",
+    ESCAPED: "escaped",
+    NUMERICAL: "numerical",
+    TIMEOUT: "timeout",
+}
+LANE_MULTIPLE = 64  # chunks are padded to this (per device): every lane takes the same code path
+BLOCKS_PER_SEGMENT = 30
+
+
+class Checks(NamedTuple):
+    """What the checks need from the compiled mission (shared by all scenarios)."""
+
+    land: Raster
+    area: Raster
+    target_x: jnp.ndarray
+    target_y: jnp.ndarray
+    target_radius: jnp.ndarray
+    hull_margin: jnp.ndarray
+
+
+class Record(NamedTuple):
+    """Per-scenario summary, accumulated while the scenario runs."""
+
+    outcome: jnp.ndarray  # int32, RUNNING until it ends
+    end_step: jnp.ndarray  # int32, step at which it ended
+    min_clearance: jnp.ndarray  # smallest signed distance to land seen (m)
+    min_x: jnp.ndarray  # where it was seen (m)
+    min_y: jnp.ndarray
+    site_changes: jnp.ndarray  # int32, changes of site after the first fix
+    heading_switches: jnp.ndarray  # int32, failed course checks
+    sail_sweeps: jnp.ndarray  # int32, restarts of the sail search
+    distance: jnp.ndarray  # distance sailed over ground (m)
+    time_in_site: jnp.ndarray  # [S] seconds spent in each site
+
+
+class Carry(NamedTuple):
+    sim: SimState
+    rec: Record
+
+
+class TrackSample(NamedTuple):
+    """The state at the end of a block, for scenarios that were running at its start."""
+
+    alive: jnp.ndarray  # bool
+    x: jnp.ndarray
+    y: jnp.ndarray
+    theta: jnp.ndarray
+    v: jnp.ndarray
+    site: jnp.ndarray
+    heading_idx: jnp.ndarray
+
+
+class Context(NamedTuple):
+    """Everything shared by the scenarios of a run: lookup table, checks, dt, horizon."""
+
+    lookup: Lookup
+    checks: Checks
+    dt: jnp.ndarray
+    horizon_steps: jnp.ndarray
+
+
+def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Context:
+    m = cm.mission
+    as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    raster = lambda r: Raster(jnp.asarray(r.values, dtype), as_f(r.x0), as_f(r.y0), as_f(r.res))  # noqa: E731
+    return Context(
+        lookup=Lookup(as_f(cm.points), as_f(cm.headings), jnp.asarray(cm.counts, jnp.int32)),
+        checks=Checks(
+            raster(cm.land_sdf),
+            raster(cm.area_sdf),
+            as_f(m.target[0]),
+            as_f(m.target[1]),
+            as_f(m.target_radius_m),
+            as_f(m.hull_margin_m),
+        ),
+        dt=as_f(dt),
+        horizon_steps=jnp.asarray(horizon_steps, jnp.int32),
+    )
+
+
+def _check(boat, checks: Checks):
+    """Outcome code after a step (RUNNING if none) and the clearance to land (m)."""
+    clearance = bilinear(checks.land, boat.x, boat.y)
+    inside = bilinear(checks.area, boat.x, boat.y)
+    finite = jnp.all(jnp.isfinite(jnp.stack(list(boat))), axis=0)
+    reached = jnp.hypot(boat.x - checks.target_x, boat.y - checks.target_y) <= checks.target_radius
+    outcome = jnp.where(
+        ~finite,
+        NUMERICAL,
+        jnp.where(
+            clearance <= checks.hull_margin,
+            COLLISION,
+            jnp.where(inside < 0.0, ESCAPED, jnp.where(reached, REACHED, RUNNING)),
+        ),
+    )
+    return outcome.astype(jnp.int32), clearance
+
+
+def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
+    """Initial state of a batch; ``padding`` marks inert lanes."""
+    sim = sim_init(start, params.controller)
+    outcome, clearance = _check(start, ctx.checks)
+    # a start that already fails (e.g. jittered onto the shore) ends at step 0
+    outcome = jnp.where(padding, PADDING, outcome)
+    n = start.x.shape[0]
+    izero = jnp.zeros(n, jnp.int32)
+    rec = Record(
+        outcome=outcome,
+        end_step=izero,
+        min_clearance=clearance,
+        min_x=start.x,
+        min_y=start.y,
+        site_changes=izero,
+        heading_switches=izero,
+        sail_sweeps=izero,
+        distance=jnp.zeros_like(start.x),
+        time_in_site=jnp.zeros((n, ctx.lookup.points.shape[0]), start.x.dtype),
+    )
+    return Carry(sim, rec)
+
+
+def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Context, t):
+    """One step of one scenario (vmapped): step, checks, record; frozen once ended."""
+    sim, rec = carry
+    new, info = step(sim, noise, params._replace(lookup=ctx.lookup), ctx.dt)
+    b0, b1 = sim.boat, new.boat
+    outcome, clearance = _check(b1, ctx.checks)
+    live = rec.outcome == RUNNING
+    t1 = t + 1
+    outcome = jnp.where(live & (outcome == RUNNING) & (t1 >= ctx.horizon_steps), TIMEOUT, outcome)
+    closer = clearance < rec.min_clearance
+    c = info.control
+    site = c.site
+    onehot = (jnp.arange(rec.time_in_site.shape[0]) == site).astype(rec.time_in_site.dtype)
+    stepped = Record(
+        outcome=outcome,
+        end_step=jnp.where(outcome != RUNNING, t1, rec.end_step).astype(jnp.int32),
+        min_clearance=jnp.minimum(clearance, rec.min_clearance),
+        min_x=jnp.where(closer, b1.x, rec.min_x),
+        min_y=jnp.where(closer, b1.y, rec.min_y),
+        site_changes=rec.site_changes + (c.site_changed & (sim.ctrl.site >= 0)),
+        heading_switches=rec.heading_switches + c.heading_switched,
+        sail_sweeps=rec.sail_sweeps + c.sweep_started,
+        distance=rec.distance + jnp.hypot(b1.x - b0.x, b1.y - b0.y),
+        time_in_site=rec.time_in_site + ctx.dt * onehot,
+    )
+    keep = lambda a, b: jnp.where(live, a, b)  # noqa: E731  ended scenarios freeze
+    return Carry(jax.tree.map(keep, new, sim), jax.tree.map(keep, stepped, rec))
+
+
+def block_noise(keys, block, steps: int, dtype) -> StepNoise:
+    """Noise of one block for each scenario: [steps, n] leaves, from the named streams."""
+
+    def one(key):
+        k = {
+            name: jax.random.fold_in(jax.random.fold_in(key, idx), block)
+            for name, idx in (("wind", 2), ("waves", 3), ("gps", 4), ("compass", 5))
+        }
+        w = jax.random.normal(k["wind"], (2, steps), dtype)
+        wave = jax.random.normal(k["waves"], (steps,), dtype)
+        g_n, g_u = jax.random.split(k["gps"])
+        gn = jax.random.normal(g_n, (2, steps), dtype)
+        gu = jax.random.uniform(g_u, (steps,), dtype)
+        c_n, c_u = jax.random.split(k["compass"])
+        cn = jax.random.normal(c_n, (steps,), dtype)
+        cu = jax.random.uniform(c_u, (steps,), dtype)
+        return StepNoise(SensorNoise(gn[0], gn[1], gu, cn, cu), wave, w[0], w[1])
+
+    return jax.tree.map(lambda a: a.T, jax.vmap(one)(keys))
+
+
+def _block(carry, keys, params, ctx, block, steps: int, per_step: bool):
+    noise = block_noise(keys, block, steps, carry.sim.boat.x.dtype)
+    run = jax.vmap(_scenario_step, in_axes=(0, 0, 0, None, None))
+
+    def body(c, xs):
+        n, k = xs
+        c = run(c, n, params, ctx, block * steps + k)
+        return c, (c.sim if per_step else None)
+
+    return jax.lax.scan(body, carry, (noise, jnp.arange(steps)))
+
+
+def _sample(c: Carry, alive) -> TrackSample:
+    b = c.sim.boat
+    return TrackSample(alive, b.x, b.y, b.theta, b.v, c.sim.ctrl.site, c.sim.ctrl.heading_idx)
+
+
+def make_segment(steps: int, blocks: int = BLOCKS_PER_SEGMENT):
+    """A jitted function running ``blocks`` blocks of ``steps`` steps from block ``first``."""
+
+    def segment(carry, keys, params, ctx, first):
+        def body(c, b):
+            alive = c.rec.outcome == RUNNING
+            c, _ = _block(c, keys, params, ctx, first + b, steps, per_step=False)
+            return c, _sample(c, alive)
+
+        return jax.lax.scan(body, carry, jnp.arange(blocks))
+
+    return jax.jit(segment)
+
+
+def make_replay_block(steps: int):
+    """A jitted block that also returns the `SimState` after every step (for replay)."""
+
+    def block(carry, keys, params, ctx, b):
+        return _block(carry, keys, params, ctx, b, steps, per_step=True)
+
+    return jax.jit(block)
+
+
+def lanes(n: int, devices: int = 1) -> int:
+    """Padded batch size for n scenarios."""
+    m = LANE_MULTIPLE * devices
+    return int(math.ceil(n / m) * m)
+
+
+def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32):
+    """Pytrees for a padded batch of scenarios: (keys, params, start, padding, columns)."""
+    from verify.campaign import sample_columns, scenario_keys, scenario_params
+
+    ids = np.asarray(ids, dtype=np.int64)
+    pad = n_lanes - len(ids)
+    cols = sample_columns(campaign, ids)
+    boat, wind, sensors, controller, start = scenario_params(campaign, cols)
+    padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a  # noqa: E731
+    params = SimParams(boat, wind, sensors, controller, lookup=None)
+    params = jax.tree.map(padded, params, is_leaf=lambda x: isinstance(x, np.ndarray))
+    start = jax.tree.map(padded, start)
+    keys = scenario_keys(campaign.seed, np.concatenate([ids, np.repeat(ids[-1:], pad)]))
+    padding = np.arange(n_lanes) >= len(ids)
+    params = cast_floats(params, dtype)
+    start = cast_floats(start, dtype)
+    return keys, params, start, jnp.asarray(padding), cols

@@ -1,0 +1,384 @@
+"""Run a campaign into a results folder: chunk after chunk, resumable, with progress.
+
+Memory is bounded by the chunk: each chunk's rows are written (atomically) as soon as it
+ends, and nothing of it is kept. A killed run resumes from its part files (`--resume`)
+and computes every missing scenario exactly as an uninterrupted run would, because a
+scenario's randomness depends only on the seed and its id.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from verify import results as R
+from verify.errors import COMMAND_LINE, InputError
+
+
+def _check_folder(out: Path, campaign, resume: bool, force: bool):
+    """Decide what to do with an existing folder. Returns the chunks already done."""
+    manifest = R.read_manifest(out)
+    if manifest is None:
+        if out.exists() and any(out.iterdir()):
+            raise InputError(
+                out,
+                "--out",
+                "exists, is not empty and holds no manifest.json: not a sailverify results folder",
+            )
+        return set(), None
+    if force:
+        for name in (R.SCENARIOS, R.TRACKS, R.MISSION, "report"):
+            shutil.rmtree(out / name, ignore_errors=True)
+        for name in (R.MANIFEST, "sites.parquet", "summary.json", "summary.md"):
+            (out / name).unlink(missing_ok=True)
+        return set(), None
+    mine = campaign.resolved()
+    theirs = manifest.get("campaign", {})
+    for key in ("sha256", "scenarios", "seed"):
+        if theirs.get(key) != mine[key]:
+            raise InputError(
+                out,
+                "--out",
+                f"holds results of another campaign ({key} differs); "
+                "use another folder or --force to start over",
+            )
+    complete = manifest.get("status") == "complete"
+    if not resume:
+        what = "a finished" if complete else "an unfinished"
+        hint = "--resume (does nothing)" if complete else "--resume to finish it"
+        raise InputError(out, "--out", f"already holds {what} campaign; use {hint} or --force")
+    return R.done_chunks(out), manifest
+
+
+def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=print) -> dict:
+    """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest."""
+    import jax
+
+    from verify import engine as E
+    from verify.mission import compile_mission, write_geometry
+
+    out = Path(out)
+    done, previous = _check_folder(out, campaign, resume, force)
+    if previous is not None and previous["campaign"]["chunk_size"] != campaign.chunk_size:
+        campaign = _with_chunk(campaign, previous["campaign"]["chunk_size"])
+        log(f"resuming with the folder's chunk size {campaign.chunk_size}")
+    n, size = campaign.scenarios, campaign.chunk_size
+    n_chunks = -(-n // size)
+    if previous is not None and previous.get("status") == "complete":
+        log(f"{out}: campaign already complete, nothing to do")
+        return previous
+
+    t_wall = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    cm = compile_mission(campaign.mission)
+    write_geometry(cm, out / R.MISSION)
+
+    devices = jax.devices()
+    n_lanes = E.lanes(min(size, n), len(devices))
+    ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
+    steps = campaign.block_steps
+    segment = E.make_segment(steps)
+    shard, replicate = _shardings(devices)
+
+    timings = dict(previous.get("timings", {})) if previous else {}
+    timings.setdefault("engine_s", 0.0)
+    timings.setdefault("boat_steps", 0)
+    manifest = {
+        "format": R.FORMAT,
+        "status": "running",
+        "campaign": campaign.resolved(),
+        "mission": _mission_info(cm),
+        "seed": campaign.seed,
+        "versions": R.versions(),
+        "chunks": {"total": n_chunks, "size": size, "lanes": n_lanes, "done": sorted(done)},
+        "outcomes": list(E.OUTCOMES.values()),
+        "timings": timings,
+    }
+    R.write_manifest(out, manifest)
+
+    todo = [c for c in range(n_chunks) if c not in done]
+    progress = _Progress(n, n - sum(min(size, n - c * size) for c in todo), quiet)
+    compiled = None
+    try:
+        for chunk in todo:
+            ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
+            keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, n_lanes)
+            carry = E.init_carry(start, params, ctx, padding)
+            carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
+            ctx_d = jax.device_put(ctx, replicate)
+            t0 = time.perf_counter()
+            if compiled is None:
+                compiled = segment.lower(carry, keys, params, ctx_d, 0).compile()
+                timings["compile_s"] = round(time.perf_counter() - t0, 3)
+            samples, first = [], 0
+            horizon_blocks = -(-campaign.horizon_steps // steps)
+            while first < horizon_blocks:
+                carry, s = compiled(carry, keys, params, ctx_d, first)
+                samples.append(jax.tree.map(np.asarray, s))
+                first += E.BLOCKS_PER_SEGMENT
+                ended = int(np.sum(np.asarray(carry.rec.outcome)[: len(ids)] != E.RUNNING))
+                progress.chunk(ended, int(np.sum(np.asarray(carry.rec.end_step)[: len(ids)])))
+                if ended == len(ids):
+                    break
+            real = len(ids)
+            rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)
+            end = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.sim.boat)
+            timings["engine_s"] = round(timings["engine_s"] + time.perf_counter() - t0, 3)
+            timings["boat_steps"] = int(timings["boat_steps"] + rec.end_step.sum())
+            R.write_part(out, R.TRACKS, chunk, _tracks_table(ids, samples, steps, campaign.dt_s))
+            R.write_part(out, R.SCENARIOS, chunk, _scenarios_table(cols, rec, end, cm, campaign))
+            done.add(chunk)
+            manifest["chunks"]["done"] = sorted(done)
+            R.write_manifest(out, manifest)
+            progress.chunk_done(len(ids))
+    finally:
+        progress.close()
+    manifest["status"] = "complete"
+    timings["wall_s"] = round(timings.get("wall_s", 0.0) + time.perf_counter() - t_wall, 3)
+    if timings["engine_s"] > 0:
+        timings["boat_steps_per_s"] = round(timings["boat_steps"] / timings["engine_s"])
+    R.write_manifest(out, manifest)
+    return manifest
+
+
+def _with_chunk(campaign, size):
+    from dataclasses import replace
+
+    return replace(campaign, chunk_size=size)
+
+
+def _shardings(devices):
+    import jax
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = jax.sharding.Mesh(np.array(devices), ("s",))
+    return NamedSharding(mesh, P("s")), NamedSharding(mesh, P())
+
+
+def _mission_info(cm) -> dict:
+    m = cm.mission
+    return {
+        "name": m.name,
+        "path": str(m.path),
+        "sha256": m.sha256,
+        "frame": m.frame,
+        "origin_lonlat": m.origin,
+        "sites": [s.name for s in m.sites],
+        "raster_shape": list(cm.land_sdf.values.shape),
+        "compile_s": round(cm.compile_s, 3),
+    }
+
+
+def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
+    from model.angles import math_to_bearing
+    from verify.engine import OUTCOMES
+
+    dt = campaign.dt_s
+    data = dict(cols)
+    data["outcome"] = np.array([OUTCOMES.get(int(o), "padding") for o in rec.outcome])
+    data["end_time_s"] = rec.end_step * dt
+    data["boat_steps"] = rec.end_step.astype(np.int64)
+    data["end_x_m"], data["end_y_m"] = end.x.astype(np.float64), end.y.astype(np.float64)
+    data["end_heading_deg"] = math_to_bearing(end.theta.astype(np.float64))
+    data["min_clearance_m"] = rec.min_clearance.astype(np.float64)
+    data["min_clearance_x_m"] = rec.min_x.astype(np.float64)
+    data["min_clearance_y_m"] = rec.min_y.astype(np.float64)
+    points = cm.points
+    d2 = (end.x[:, None] - points[None, :, 0]) ** 2 + (end.y[:, None] - points[None, :, 1]) ** 2
+    data["end_site"] = np.argmin(d2, axis=1).astype(np.int32)
+    data["site_changes"] = rec.site_changes.astype(np.int32)
+    data["heading_switches"] = rec.heading_switches.astype(np.int32)
+    data["sail_sweeps"] = rec.sail_sweeps.astype(np.int32)
+    data["distance_m"] = rec.distance.astype(np.float64)
+    for i in range(points.shape[0]):
+        data[f"time_in_site_{i}_s"] = rec.time_in_site[:, i].astype(np.float64)
+    return pa.table(data)
+
+
+def _tracks_table(ids, samples, steps: int, dt: float) -> pa.Table:
+    n = len(ids)
+    cols = {
+        k: []
+        for k in (
+            "scenario_id",
+            "t_s",
+            "x_m",
+            "y_m",
+            "heading_deg",
+            "speed_mps",
+            "site",
+            "heading_idx",
+        )
+    }
+    from model.angles import math_to_bearing
+
+    block = 0
+    for s in samples:
+        alive = s.alive[:, :n]
+        blocks = block + 1 + np.arange(alive.shape[0])
+        block += alive.shape[0]
+        b, i = np.nonzero(alive)
+        cols["scenario_id"].append(ids[i])
+        cols["t_s"].append(blocks[b] * steps * dt)
+        cols["x_m"].append(s.x[b, i].astype(np.float32))
+        cols["y_m"].append(s.y[b, i].astype(np.float32))
+        cols["heading_deg"].append(math_to_bearing(s.theta[b, i].astype(np.float32)))
+        cols["speed_mps"].append(s.v[b, i].astype(np.float32))
+        cols["site"].append(s.site[b, i].astype(np.int16))
+        cols["heading_idx"].append(s.heading_idx[b, i].astype(np.int16))
+    return pa.table({k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()})
+
+
+class _Progress:
+    """A rich progress bar on stderr: scenarios done, boat-steps per second, ETA."""
+
+    def __init__(self, total: int, already: int, quiet: bool):
+        self.total, self.base, self.current = total, already, 0
+        self.steps_done, self.chunk_steps = 0, 0
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if quiet:
+            return
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("scenarios"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self.task = self.bar.add_task("run", total=total, completed=already, rate="")
+        self.bar.start()
+
+    def chunk(self, ended: int, steps: int):
+        self.current, self.chunk_steps = ended, steps
+        if self.bar is not None:
+            rate = (self.steps_done + steps) / max(time.perf_counter() - self.t0, 1e-9)
+            self.bar.update(
+                self.task, completed=self.base + ended, rate=f"{rate / 1e6:.2f} M boat-steps/s"
+            )
+
+    def chunk_done(self, n: int):
+        self.base += n
+        self.steps_done += self.chunk_steps
+        self.current = 0
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def replay_scenario(folder, scenario_id: int):
+    """Re-simulate one scenario of a results folder alone, recording every step.
+
+    Returns ``(row, trace)``: the campaign row (a dict) and a DataFrame with one row per
+    step. The scenario is rebuilt from the manifest's campaign (its file must still hash
+    the same) and run through the same engine blocks, so it reaches the same outcome.
+    """
+    import jax
+    import pandas as pd
+
+    from verify import engine as E
+    from verify.campaign import load_campaign
+    from verify.mission import compile_mission
+
+    folder = Path(folder)
+    manifest = R.read_manifest(folder)
+    if manifest is None:
+        raise InputError(folder, "manifest.json", "not a results folder (no manifest.json)")
+    resolved = manifest["campaign"]
+    n = resolved["scenarios"]
+    if not 0 <= scenario_id < n:
+        raise InputError(COMMAND_LINE, "--scenario", f"must be in [0, {n - 1}], got {scenario_id}")
+    campaign = load_campaign(
+        resolved["path"], scenarios=n, seed=resolved["seed"], chunk_size=resolved["chunk_size"]
+    )
+    if campaign.sha256 != resolved["sha256"]:
+        raise InputError(
+            resolved["path"],
+            "sha256",
+            "the campaign or its mission changed since "
+            "this folder was written; replay needs the same files",
+        )
+    rows = R.read_scenarios(folder)
+    match = rows[rows["scenario_id"] == scenario_id]
+    if match.empty:
+        raise InputError(
+            COMMAND_LINE, "--scenario", f"scenario {scenario_id} is not in {folder} yet"
+        )
+    row = match.iloc[0].to_dict()
+
+    cm = compile_mission(campaign.mission)
+    ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
+    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, [scenario_id], E.lanes(1, 1))
+    carry = E.init_carry(start, params, ctx, padding)
+    block = E.make_replay_block(campaign.block_steps)
+    steps, traces, b = campaign.block_steps, [], 0
+    while int(carry.rec.outcome[0]) == E.RUNNING and b * steps < campaign.horizon_steps:
+        prev_end = b * steps
+        carry, per_step = block(carry, keys, params, ctx, b)
+        s = jax.tree.map(lambda a: np.asarray(a)[:, 0], per_step)
+        end = int(carry.rec.end_step[0]) if int(carry.rec.outcome[0]) != E.RUNNING else None
+        k = steps if end is None else end - prev_end
+        traces.append(_trace_frame(s, k, prev_end, campaign, params))
+        b += 1
+    rec = jax.tree.map(lambda a: np.asarray(a)[0], carry.rec)
+    trace = pd.concat(traces, ignore_index=True) if traces else pd.DataFrame()
+    trace.insert(0, "scenario_id", scenario_id)
+    replayed = {
+        "outcome": E.OUTCOMES.get(int(rec.outcome), "running"),
+        "end_time_s": int(rec.end_step) * campaign.dt_s,
+        "min_clearance_m": float(rec.min_clearance),
+    }
+    return row, replayed, trace, campaign, cm
+
+
+def _trace_frame(sim, k: int, first_step: int, campaign, params):
+    """Per-step replay rows (the first k steps of a block) from stacked SimStates."""
+    import pandas as pd
+
+    from model.angles import math_to_bearing, psi_to_wind_from, rad_to_deg
+    from model.controller import sheet_command
+    from model.environment import wind_now
+
+    b, c = sim.boat, sim.ctrl
+    one = lambda tree: type(tree)(*(np.asarray(v)[0] for v in tree))  # noqa: E731
+    cp, wp = one(params.controller), one(params.wind)
+    a, psi = wind_now(sim.wind, wp)
+    return pd.DataFrame(
+        {
+            "t_s": (first_step + 1 + np.arange(k)) * campaign.dt_s,
+            "x_m": b.x[:k],
+            "y_m": b.y[:k],
+            "heading_deg": math_to_bearing(b.theta[:k]),
+            "speed_mps": b.v[:k],
+            "yaw_rate_dps": rad_to_deg(b.omega[:k]),
+            "site": c.site[:k],
+            "heading_idx": c.heading_idx[:k],
+            "phase": c.phase[:k],
+            "sheet_deg": rad_to_deg(np.asarray(sheet_command(c, cp))[:k]),
+            "rudder_deg": rad_to_deg(c.rudder[:k]),
+            "gps_ok": sim.sensors.gps_ok[:k],
+            "compass_ok": sim.sensors.compass_ok[:k],
+            "wind_from_deg": psi_to_wind_from(np.asarray(psi)[:k]),
+            "wind_speed_mps": np.asarray(a)[:k],
+        }
+    )

@@ -1,0 +1,24 @@
+"""Short text summaries of a results folder for the terminal."""
+
+from __future__ import annotations
+
+from verify.results import read_scenarios
+
+
+def outcome_lines(folder, manifest) -> list[str]:
+    """Outcomes with counts and rates, and the engine's throughput."""
+    df = read_scenarios(folder)
+    n = len(df)
+    lines = [f"{manifest['campaign']['name']}: {n} scenarios in {folder}"]
+    counts = df["outcome"].value_counts()
+    for outcome in manifest["outcomes"]:
+        k = int(counts.get(outcome, 0))
+        lines.append(f"  {outcome:<10} {k:>7}  {100.0 * k / max(n, 1):6.2f} %")
+    t = manifest["timings"]
+    if t.get("engine_s"):
+        rate = t["boat_steps"] / t["engine_s"] / 1e6
+        lines.append(
+            f"  engine {t['engine_s']:.1f} s (compile {t.get('compile_s', 0):.1f} s), "
+            f"{t['boat_steps'] / 1e6:.1f} M boat-steps, {rate:.2f} M/s"
+        )
+    return lines
