@@ -40,6 +40,13 @@ def write_part(folder: Path, kind: str, chunk: int, table: pa.Table) -> None:
         pq.write_table(table, tmp, compression="zstd")
 
 
+def clean_temporaries(folder: Path) -> None:
+    """Remove what a killed writer left: temporary files never renamed into place."""
+    for kind in (SCENARIOS, TRACKS, MISSION, "."):
+        for p in (Path(folder) / kind).glob(".*.tmp"):
+            p.unlink(missing_ok=True)
+
+
 def done_chunks(folder: Path) -> set[int]:
     """Chunks whose scenarios part is on disk."""
     d = folder / SCENARIOS

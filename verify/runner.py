@@ -51,6 +51,7 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool):
         what = "a finished" if complete else "an unfinished"
         hint = "--resume (does nothing)" if complete else "--resume to finish it"
         raise InputError(out, "--out", f"already holds {what} campaign; use {hint} or --force")
+    R.clean_temporaries(out)
     return R.done_chunks(out), manifest
 
 

@@ -1,0 +1,279 @@
+"""The campaign engine: reproducibility, resume, replay, outcomes, the results folder."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from campaign_files import purpose_built, tiny_campaign
+
+from verify import engine as E
+from verify.campaign import load_campaign
+from verify.cli import main
+from verify.mission import compile_mission
+from verify.results import read_manifest, read_scenarios
+from verify.runner import replay_scenario, run_campaign
+
+SHORT = [("horizon_s = 900.0", "horizon_s = 600.0")]
+
+
+def run_cli(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return e.value.code, out.out, out.err
+
+
+def _table(folder):
+    df = read_scenarios(folder)
+    return df.drop(columns=[]).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """650 scenarios of the tiny bay, 5 minutes each, in chunks of 600."""
+    d = tmp_path_factory.mktemp("ref")
+    c = tiny_campaign(d / "c", SHORT)
+    run_campaign(load_campaign(c, scenarios=650, chunk_size=600), d / "out", quiet=True)
+    return c, d / "out"
+
+
+def test_same_table_whatever_the_chunk_size(reference_run, tmp_path):
+    c, ref = reference_run
+    run_campaign(load_campaign(c, scenarios=650, chunk_size=100), tmp_path / "out", quiet=True)
+    a, b = _table(ref), _table(tmp_path / "out")
+    assert len(a) == 650 and list(a["scenario_id"]) == list(range(650))
+    pd.testing.assert_frame_equal(a, b)
+    assert len(set(a["outcome"])) >= 3  # a table that means something
+
+
+def test_killed_run_resumes_to_the_same_table(reference_run, tmp_path, capsys):
+    c, ref = reference_run
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "verify.cli",
+        "run",
+        str(c),
+        "--out",
+        str(out),
+        "--scenarios",
+        "650",
+        "--chunk-size",
+        "100",
+        "--quiet",
+    ]
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = out / "scenarios" / "part-00001.parquet"
+    deadline = time.time() + 240
+    while not first.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert first.exists(), proc.stderr.read().decode() if proc.poll() is not None else "timeout"
+    time.sleep(0.3)  # well inside the next chunk
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    manifest = read_manifest(out)
+    assert manifest["status"] == "running" and len(manifest["chunks"]["done"]) < 7
+    # re-running without --resume refuses, with one line
+    code, _, err = run_cli(
+        ["run", c, "--out", out, "--scenarios", 650, "--chunk-size", 100, "--quiet"], capsys
+    )
+    assert code == 2 and "unfinished" in err
+    run_campaign(load_campaign(c, scenarios=650, chunk_size=100), out, resume=True, quiet=True)
+    pd.testing.assert_frame_equal(_table(ref), _table(out))
+    assert read_manifest(out)["status"] == "complete"
+    leftovers = [p for p in out.rglob("*") if p.name.startswith(".")]
+    assert leftovers == []  # no temporary files
+
+
+def test_finished_folder_refuses_unless_resume_or_force(reference_run, capsys):
+    c, ref = reference_run
+    args = ["run", c, "--out", ref, "--scenarios", 650, "--chunk-size", 600, "--quiet"]
+    code, out, err = run_cli(args, capsys)
+    assert code == 2 and "finished" in err and len(err.strip().splitlines()) == 1
+    code, out, err = run_cli(args + ["--resume"], capsys)
+    assert code == 0 and "nothing to do" in err
+    code, out, err = run_cli(["run", c, "--out", ref, "--scenarios", 651, "--quiet"], capsys)
+    assert code == 2 and "another campaign" in err
+
+
+def test_replay_reaches_the_same_outcome(reference_run):
+    _, ref = reference_run
+    df = read_scenarios(ref)
+    picks = df.groupby("outcome").head(2)["scenario_id"]
+    for sid in picks:
+        row, replayed, trace, _, _ = replay_scenario(ref, int(sid))
+        assert replayed["outcome"] == row["outcome"]
+        assert replayed["end_time_s"] == pytest.approx(row["end_time_s"], abs=1e-9)
+        assert replayed["min_clearance_m"] == pytest.approx(row["min_clearance_m"], abs=1e-4)
+        assert len(trace) == round(row["end_time_s"] / 0.1)
+
+
+def test_replay_command_writes_trace_and_plot(reference_run, tmp_path, capsys):
+    _, ref = reference_run
+    code, out, err = run_cli(
+        [
+            "replay",
+            ref,
+            "--scenario",
+            5,
+            "--out",
+            tmp_path / "t.parquet",
+            "--plot",
+            tmp_path / "t.png",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    trace = pd.read_parquet(tmp_path / "t.parquet")
+    assert {"t_s", "x_m", "y_m", "heading_deg", "site", "phase", "sheet_deg"} <= set(trace.columns)
+    assert (tmp_path / "t.png").stat().st_size > 30_000
+    code, _, err = run_cli(["replay", ref, "--scenario", 10_000], capsys)
+    assert code == 2 and "--scenario" in err
+
+
+def test_results_are_readable_by_pandas_pyarrow_and_duckdb(reference_run):
+    import duckdb
+
+    _, ref = reference_run
+    parts = sorted((ref / "scenarios").glob("part-*.parquet"))
+    by_pandas = read_scenarios(ref)
+    by_arrow = pq.read_table(ref / "scenarios").to_pandas()
+    assert len(by_arrow) == len(by_pandas) == 650
+    q = f"SELECT outcome, count(*) AS n FROM read_parquet('{ref}/scenarios/*.parquet') GROUP BY 1"
+    con = duckdb.connect()
+    by_duck = dict(con.execute(q).fetchall())
+    assert by_duck == by_pandas["outcome"].value_counts().to_dict()
+    tracks = con.execute(f"SELECT count(*) FROM read_parquet('{ref}/tracks/*.parquet')").fetchall()
+    assert tracks[0][0] > 650 and parts
+
+
+def test_manifest_records_what_was_run(reference_run):
+    c, ref = reference_run
+    m = read_manifest(ref)
+    assert m["status"] == "complete" and m["chunks"]["done"] == [0, 1]
+    assert m["campaign"]["sha256"] == load_campaign(c, scenarios=650).sha256
+    assert len(m["mission"]["sha256"]) == 64 and m["seed"] == 7
+    assert m["timings"]["engine_s"] > 0 and m["timings"]["boat_steps"] > 0
+    df = read_scenarios(ref)
+    assert m["timings"]["boat_steps"] == int(df["boat_steps"].sum())
+    assert {"jax", "numpy", "sailverify"} <= set(m["versions"])
+    for name in ("land.geojson", "cells.geojson", "sites.geojson", "mission.json"):
+        assert (ref / "mission" / name).is_file()
+    columns = set(df.columns)
+    for col in (
+        "scenario_id",
+        "wind_from_deg",
+        "wind_speed_mps",
+        "wave_p11",
+        "gps_sigma_m",
+        "compass_bias_deg",
+        "start_offset_m",
+        "outcome",
+        "end_time_s",
+        "min_clearance_m",
+        "min_clearance_x_m",
+        "end_site",
+        "site_changes",
+        "heading_switches",
+        "sail_sweeps",
+        "distance_m",
+        "time_in_site_0_s",
+    ):
+        assert col in columns, col
+
+
+def test_a_second_chunk_does_not_recompile(tmp_path):
+    c = load_campaign(tiny_campaign(tmp_path, SHORT), scenarios=128, chunk_size=64)
+    cm = compile_mission(c.mission)
+    ctx = E.make_context(cm, c.dt_s, c.horizon_steps)
+    segment = E.make_segment(c.block_steps, blocks=2)
+    for ids in (range(0, 64), range(64, 128)):
+        keys, params, start, padding, _ = E.prepare_batch(c, cm, list(ids), 64)
+        carry = E.init_carry(start, params, ctx, padding)
+        jax.block_until_ready(segment(carry, keys, params, ctx, 0))
+    assert segment._cache_size() == 1
+
+
+CLIFF = json.dumps(
+    {
+        "type": "Polygon",
+        "coordinates": [[[0, 2000], [3000, 2000], [3000, 3000], [0, 3000], [0, 2000]]],
+    }
+)
+
+
+@pytest.mark.parametrize(
+    "outcome, kw",
+    [
+        # wind from the west, heading north straight at a shore 500 m away
+        (
+            "collision",
+            dict(
+                start=(1500, 1500), target=(1500, 200), headings=(0, 10), wind_from=270, land=CLIFF
+            ),
+        ),
+        # a beam reach straight to a target 800 m east
+        ("reached", dict(start=(1000, 1500), target=(1800, 1500), headings=(90, 150), wind_from=0)),
+        # a beam reach out of the area to the east
+        ("escaped", dict(start=(2500, 1500), target=(200, 200), headings=(90, 150), wind_from=0)),
+        # headings that never lead to the target, and a short horizon
+        (
+            "timeout",
+            dict(
+                start=(1500, 1500),
+                target=(200, 200),
+                headings=(90, 30),
+                wind_from=0,
+                area="0.0, 0.0, 30000.0, 30000.0",
+                horizon=300.0,
+            ),
+        ),
+        # a boat with (almost) no mass: the explicit step overflows
+        (
+            "numerical",
+            dict(
+                start=(1500, 1500),
+                target=(200, 200),
+                headings=(90, 30),
+                wind_from=0,
+                boat="p9 = 1e-30",
+            ),
+        ),
+    ],
+)
+def test_each_outcome_from_a_purpose_built_scenario(outcome, kw, tmp_path):
+    c = purpose_built(tmp_path, outcome, **kw)
+    run_campaign(load_campaign(c), tmp_path / "out", quiet=True)
+    df = read_scenarios(tmp_path / "out")
+    assert set(df["outcome"]) == {outcome}, df["outcome"].value_counts()
+    if outcome == "collision":
+        assert (df["min_clearance_m"] <= 3.0 + 1e-3).all()
+        assert (df["min_clearance_y_m"] > 1900).all()
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (("scenarios = 200", "scenarios = 0"), "campaign.scenarios"),
+        (("speed_mps = [0.25, 0.4]", "speed_mps = [0.4, 0.25]"), "wind.speed_mps"),
+        (("speed_mps = [0.25, 0.4]", "sped_mps = 0.3"), "wind.sped_mps"),
+        (("sigma_m = [0.5, 2.0]", "sigma_m = { choise = [1.0] }"), "gps.sigma_m.choise"),
+        (("outage_mean_s = 10.0", "outage_mean_s = 0.0"), "gps.outage_mean_s"),
+        (('mission = "mission.toml"', 'mission = "nope.toml"'), "file"),
+    ],
+)
+def test_bad_campaign_gives_one_line(edit, field, tmp_path, capsys):
+    c = tiny_campaign(tmp_path / "c", [edit])
+    code, out, err = run_cli(["run", c, "--out", tmp_path / "out"], capsys)
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and f": {field}: " in err, err
+    assert not (tmp_path / "out").exists()
