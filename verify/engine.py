@@ -27,7 +27,7 @@ import numpy as np
 from model.controller import Lookup
 from model.sensors import SensorNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
-from verify.raster import Raster, bilinear
+from verify.raster import Raster, bilinear, stack
 
 RUNNING, REACHED, COLLISION, ESCAPED, NUMERICAL, TIMEOUT, PADDING = range(7)
 OUTCOMES = {
@@ -44,8 +44,7 @@ BLOCKS_PER_SEGMENT = 30
 class Checks(NamedTuple):
     """What the checks need from the compiled mission (shared by all scenarios)."""
 
-    land: Raster
-    area: Raster
+    sdf: Raster  # channels: signed distance to land (> 0 in water), to the area (> 0 inside)
     target_x: jnp.ndarray
     target_y: jnp.ndarray
     target_radius: jnp.ndarray
@@ -96,12 +95,12 @@ class Context(NamedTuple):
 def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Context:
     m = cm.mission
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    raster = lambda r: Raster(jnp.asarray(r.values, dtype), as_f(r.x0), as_f(r.y0), as_f(r.res))  # noqa: E731
+    both = stack(cm.land_sdf, cm.area_sdf)
+    sdf = Raster(jnp.asarray(both.values, dtype), as_f(both.x0), as_f(both.y0), as_f(both.res))
     return Context(
         lookup=Lookup(as_f(cm.points), as_f(cm.headings), jnp.asarray(cm.counts, jnp.int32)),
         checks=Checks(
-            raster(cm.land_sdf),
-            raster(cm.area_sdf),
+            sdf,
             as_f(m.target[0]),
             as_f(m.target[1]),
             as_f(m.target_radius_m),
@@ -114,8 +113,7 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
 
 def _check(boat, checks: Checks):
     """Outcome code after a step (RUNNING if none) and the clearance to land (m)."""
-    clearance = bilinear(checks.land, boat.x, boat.y)
-    inside = bilinear(checks.area, boat.x, boat.y)
+    clearance, inside = bilinear(checks.sdf, boat.x, boat.y)
     finite = jnp.all(jnp.isfinite(jnp.stack(list(boat))), axis=0)
     reached = jnp.hypot(boat.x - checks.target_x, boat.y - checks.target_y) <= checks.target_radius
     outcome = jnp.where(
@@ -133,7 +131,7 @@ def _check(boat, checks: Checks):
 def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
     """Initial state of a batch; ``padding`` marks inert lanes."""
     sim = sim_init(start, params.controller)
-    outcome, clearance = _check(start, ctx.checks)
+    outcome, clearance = jax.vmap(_check, in_axes=(0, None))(start, ctx.checks)
     # a start that already fails (e.g. jittered onto the shore) ends at step 0
     outcome = jnp.where(padding, PADDING, outcome)
     n = start.x.shape[0]

@@ -16,6 +16,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import shapely
@@ -80,14 +81,35 @@ def build_raster(geom, bounds, res: float, sign: float = 1.0, field: str = "rast
 
 
 def bilinear(r: Raster, x, y):
-    """Interpolated raster value at (x, y) (m); works inside jit and vmap."""
-    ny, nx = r.values.shape
+    """Interpolated raster value at (x, y) (m); works inside jit and vmap.
+
+    ``values`` may carry trailing channels ([ny, nx, C]: several fields on one grid); the
+    2 x 2 patch around the point is fetched with one dynamic slice (one gather per lookup
+    under vmap, the costly part on a CPU) and the result has the channels' shape.
+    """
+    ny, nx = r.values.shape[:2]
     fx = jnp.clip((x - r.x0) / r.res, 0.0, nx - 1.0)
     fy = jnp.clip((y - r.y0) / r.res, 0.0, ny - 1.0)
     i = jnp.clip(jnp.floor(fx).astype(jnp.int32), 0, nx - 2)
     j = jnp.clip(jnp.floor(fy).astype(jnp.int32), 0, ny - 2)
     tx, ty = fx - i, fy - j
-    v = r.values
-    bottom = (1.0 - tx) * v[j, i] + tx * v[j, i + 1]
-    top = (1.0 - tx) * v[j + 1, i] + tx * v[j + 1, i + 1]
+    extra = r.values.shape[2:]
+    zeros = (jnp.zeros((), jnp.int32),) * len(extra)
+    patch = jax.lax.dynamic_slice(r.values, (j, i, *zeros), (2, 2, *extra))
+    bottom = (1.0 - tx) * patch[0, 0] + tx * patch[0, 1]
+    top = (1.0 - tx) * patch[1, 0] + tx * patch[1, 1]
     return (1.0 - ty) * bottom + ty * top
+
+
+def stack(*rasters: Raster) -> Raster:
+    """Several rasters on the same grid as one raster with channels (one lookup for all)."""
+    first = rasters[0]
+    for r in rasters[1:]:
+        same = r.values.shape == first.values.shape and (r.x0, r.y0, r.res) == (
+            first.x0,
+            first.y0,
+            first.res,
+        )
+        if not same:
+            raise ValueError("rasters on different grids cannot be stacked")
+    return first._replace(values=np.stack([r.values for r in rasters], axis=-1))
