@@ -14,11 +14,13 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The main job on the embedded defaults: the polar of the paper's boat, the Brest Gulf mission.
+# The main job on the embedded defaults: the polar of the paper's boat, the Brest Gulf
+# mission and its default campaign.
 demo: $(STAMP)
 	$(VENV)/bin/sailverify polar --wind-speed 1 --out $(OUT)/polar/polar.csv --plot $(OUT)/polar/polar.png
 	$(VENV)/bin/sailverify mission check campaigns/brest_gulf/mission.toml
 	$(VENV)/bin/sailverify mission show campaigns/brest_gulf/mission.toml --out $(OUT)/brest_gulf/mission.png
+	$(VENV)/bin/sailverify run campaigns/brest_gulf/campaign.toml --out $(OUT)/brest_gulf/campaign --force
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
