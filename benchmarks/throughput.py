@@ -1,12 +1,14 @@
 """Throughput of the engine against the scalar reference and a numpy-vectorized step.
 
-    .venv/bin/python benchmarks/throughput.py [--scenarios 4096] [--seconds 60]
-        [--memory] [--devices N]
+    .venv/bin/python benchmarks/throughput.py [--scenarios 4096] [--chunk-size 1024]
+        [--seconds 60] [--memory] [--devices N]
 
 Prints useful boat-steps per second (scenario-steps of scenarios still sailing) for:
 
-* the engine: one chunk of the shipped Brest Gulf campaign, float32, the full step
-  (sensors, controller, dynamics, checks, records, noise), sharded over the host's cores;
+* the engine: the shipped Brest Gulf campaign's scenarios in chunks, as `sailverify run`
+  executes them, float32, the full step (sensors, controller, dynamics, checks, records,
+  noise), each chunk sharded over the host's cores; and single chunks of other sizes (a
+  chunk much larger than the CPU caches runs slower per scenario);
 * the same step in `model.reference` (plain Python, one boat);
 * the same step run by numpy on [N] arrays (the model's own code with numpy in place of
   jax.numpy: what vectorizing without XLA gives).
@@ -32,13 +34,22 @@ CAMPAIGN = ROOT / "campaigns" / "brest_gulf" / "campaign.toml"
 def parse():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=4096)
+    ap.add_argument("--chunk-size", type=int, default=1024, help="scenarios per chunk")
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated time per scenario")
+    ap.add_argument(
+        "--compare-chunks",
+        type=int,
+        nargs="*",
+        default=[2048, 4096],
+        help="also time single chunks of these sizes",
+    )
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--memory", action="store_true", help="also measure peak memory at 2 sizes")
     return ap.parse_args()
 
 
-def engine(n: int, sim_seconds: float):
+def engine(n: int, chunk: int, sim_seconds: float):
+    """Useful boat-steps/s of ``n`` scenarios run as chunks of ``chunk``, as `run` does."""
     import jax
     import numpy as np
 
@@ -47,42 +58,41 @@ def engine(n: int, sim_seconds: float):
     from verify.mission import compile_mission
     from verify.runner import _shardings
 
-    campaign = load_campaign(CAMPAIGN, scenarios=n, chunk_size=n)
+    campaign = load_campaign(CAMPAIGN, scenarios=n, chunk_size=chunk)
     cm = compile_mission(campaign.mission)
     devices = jax.devices()
-    lanes = E.lanes(n, len(devices))
+    lanes = E.lanes(chunk, len(devices))
     ctx = E.make_context(cm, campaign.dt_s, 10**9)  # no timeout inside the measurement
-    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(n), lanes)
-    carry = E.init_carry(start, params, ctx, padding)
     shard, rep = _shardings(devices)
-    carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
     ctx = jax.device_put(ctx, rep)
     blocks = max(1, round(sim_seconds / campaign.record_every_s))
     segment = E.make_segment(campaign.block_steps, blocks)
-    t0 = time.perf_counter()
-    compiled = segment.lower(carry, keys, params, ctx, 0).compile()
-    compile_s = time.perf_counter() - t0
-    carry, _ = compiled(carry, keys, params, ctx, 0)  # warm
-    jax.block_until_ready(carry)
-    before = np.asarray(carry.rec.end_step).copy()
-    live0 = np.asarray(carry.rec.outcome) == E.RUNNING
-    t0 = time.perf_counter()
-    carry, _ = compiled(carry, keys, params, ctx, blocks)
-    jax.block_until_ready(carry)
-    wall = time.perf_counter() - t0
-    steps = blocks * campaign.block_steps
-    outcome = np.asarray(carry.rec.outcome)
-    end = np.asarray(carry.rec.end_step)
-    # useful steps: each lane that was sailing, until it ended (if it did)
-    useful = np.where(outcome == E.RUNNING, steps, end - before)[live0[: len(end)]].sum()
+    compiled, compile_s, wall, useful = None, 0.0, 0.0, 0
+    for first in range(0, n, chunk):
+        ids = range(first, min(n, first + chunk))
+        keys, params, start, padding, _ = E.prepare_batch(campaign, cm, ids, lanes)
+        carry = E.init_carry(start, params, ctx, padding)
+        carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
+        if compiled is None:
+            t0 = time.perf_counter()
+            compiled = segment.lower(carry, keys, params, ctx, 0).compile()
+            compile_s = time.perf_counter() - t0
+        live0 = np.asarray(carry.rec.outcome) == E.RUNNING
+        t0 = time.perf_counter()
+        carry, _ = compiled(carry, keys, params, ctx, 0)
+        jax.block_until_ready(carry)
+        wall += time.perf_counter() - t0
+        steps = blocks * campaign.block_steps
+        outcome, end = np.asarray(carry.rec.outcome), np.asarray(carry.rec.end_step)
+        # useful steps: each lane that was sailing, until it ended (if it did)
+        useful += int(np.where(outcome == E.RUNNING, steps, end)[live0].sum())
     return {
         "lanes": lanes,
         "devices": len(devices),
         "compile_s": compile_s,
         "wall_s": wall,
-        "useful_boat_steps": int(useful),
+        "useful_boat_steps": useful,
         "rate": useful / wall,
-        "raw_rate": lanes * steps / wall,
     }
 
 
@@ -174,12 +184,15 @@ def main():
     flags = os.environ.get("XLA_FLAGS", "")
     if "host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={args.devices}"
-    e = engine(args.scenarios, args.seconds)
+    e = engine(args.scenarios, args.chunk_size, args.seconds)
     print(
-        f"engine    {e['rate'] / 1e6:8.2f} M boat-steps/s useful ({e['raw_rate'] / 1e6:.2f} M raw)"
-        f"  {args.scenarios} scenarios in {e['lanes']} lanes on {e['devices']} devices,"
-        f" float32, compile {e['compile_s']:.1f} s"
+        f"engine    {e['rate'] / 1e6:8.2f} M boat-steps/s  {args.scenarios} scenarios in chunks"
+        f" of {args.chunk_size} ({e['lanes']} lanes) on {e['devices']} devices, float32,"
+        f" {args.seconds:g} s each, compile {e['compile_s']:.1f} s"
     )
+    for chunk in args.compare_chunks:
+        c = engine(chunk, chunk, args.seconds)
+        print(f"          {c['rate'] / 1e6:8.2f} M boat-steps/s  one chunk of {chunk}")
     ref = reference_rate()
     print(
         f"reference {ref / 1e3:8.2f} k boat-steps/s (plain Python, one boat)"
