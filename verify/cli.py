@@ -34,6 +34,16 @@ class PositiveNumber(click.ParamType):
         return x
 
 
+def _write_figure(fig, path: Path) -> None:
+    """Save a matplotlib figure atomically (format from the suffix) and say so."""
+    from reports.figures import save_figure
+    from verify.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        save_figure(fig, path, tmp)
+    click.echo(f"wrote {path}")
+
+
 def _figure_path(path: Path | None, option: str) -> Path | None:
     if path is not None and path.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
         raise InputError(COMMAND_LINE, option, f"{path}: use one of .{', .'.join(FIGURE_FORMATS)}")
@@ -80,11 +90,9 @@ def polar(wind_speed: float, out: Path | None, plot: Path | None):
             table.to_csv(tmp, index=False, na_rep="", float_format="%.10g")
         click.echo(f"wrote {out}")
     if plot is not None:
-        from reports.figures import polar_figure, save_figure
+        from reports.figures import polar_figure
 
-        with atomic_path(plot) as tmp:
-            save_figure(polar_figure(table, no_go, wind_speed), plot, tmp)
-        click.echo(f"wrote {plot}")
+        _write_figure(polar_figure(table, no_go, wind_speed), plot)
     return 0
 
 
@@ -127,17 +135,14 @@ def mission_show(mission_file: Path, out: Path):
     out = _figure_path(out, "--out")
     import tempfile
 
-    from reports.figures import mission_map, save_figure
-    from verify.atomic import atomic_path
+    from reports.figures import mission_map
     from verify.mission import write_geometry
 
     cm = _compiled(mission_file)
     with tempfile.TemporaryDirectory() as tmp:
         write_geometry(cm, tmp)
         fig = mission_map(tmp)
-    with atomic_path(out) as tmp_out:
-        save_figure(fig, out, tmp_out)
-    click.echo(f"wrote {out}")
+    _write_figure(fig, out)
     return 0
 
 
@@ -236,7 +241,7 @@ def replay(folder, scenario, out, plot):
             trace.to_parquet(tmp, index=False)
         click.echo(f"wrote {out}")
     if plot is not None:
-        from reports.figures import save_figure, track_figure
+        from reports.figures import track_figure
 
         fig = track_figure(
             Path(folder) / "mission",
@@ -245,9 +250,7 @@ def replay(folder, scenario, out, plot):
             f"{replayed['outcome']} at {replayed['end_time_s']:.0f} s, wind from "
             f"{row['wind_from_deg']:.0f} deg",
         )
-        with atomic_path(plot) as tmp:
-            save_figure(fig, plot, tmp)
-        click.echo(f"wrote {plot}")
+        _write_figure(fig, plot)
     same = (
         replayed["outcome"] == row["outcome"]
         and abs(replayed["end_time_s"] - row["end_time_s"]) < 1e-6
