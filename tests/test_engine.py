@@ -269,6 +269,10 @@ def test_each_outcome_from_a_purpose_built_scenario(outcome, kw, tmp_path):
         (("sigma_m = [0.5, 2.0]", "sigma_m = { choise = [1.0] }"), "gps.sigma_m.choise"),
         (("outage_mean_s = 10.0", "outage_mean_s = 0.0"), "gps.outage_mean_s"),
         (('mission = "mission.toml"', 'mission = "nope.toml"'), "file"),
+        (
+            ("[compass]", "[controller]\nsheet_max_deg = [10.0, 50.0]\n\n[compass]"),
+            "controller.sheet_max_deg",
+        ),
     ],
 )
 def test_bad_campaign_gives_one_line(edit, field, tmp_path, capsys):

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.angles import bearing_to_math, deg_to_rad, wind_from_to_psi
+from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_psi
 from verify.mission import CONTROLLER_KEYS, Mission, load_mission
 from verify.tomlread import Table, load_toml
 
@@ -181,6 +181,16 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
     for t in (*tables.values(), ctrl):
         t.done()
     doc.done()
+    lo = dists.get("ctrl_sheet_min_deg")
+    hi = dists.get("ctrl_sheet_max_deg")
+    lo_max = max(lo.values) if lo else rad_to_deg(mission.controller.sheet_min)
+    hi_min = min(hi.values) if hi else rad_to_deg(mission.controller.sheet_max)
+    if lo_max >= hi_min:
+        key = "sheet_max_deg" if hi else "sheet_min_deg"
+        raise ctrl.error(
+            key,
+            f"some scenarios would have sheet_max_deg <= sheet_min_deg ({hi_min:g} <= {lo_max:g})",
+        )
 
     if scenarios is not None:
         n = scenarios

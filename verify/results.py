@@ -90,14 +90,18 @@ def versions() -> dict:
     }
 
 
-def read_scenarios(folder):
-    """All scenario rows of a results folder as one pandas DataFrame, by scenario id."""
+def read_scenarios(folder, columns=None):
+    """Scenario rows of a results folder as one pandas DataFrame, by scenario id.
+
+    ``columns`` limits what is read (a million-row campaign need not be loaded whole).
+    """
     import pandas as pd
 
     parts = sorted((Path(folder) / SCENARIOS).glob("part-*.parquet"))
     if not parts:
         return pd.DataFrame()
-    df = pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+    cols = None if columns is None else ["scenario_id", *[c for c in columns if c != "scenario_id"]]
+    df = pd.concat([pd.read_parquet(p, columns=cols) for p in parts], ignore_index=True)
     return df.sort_values("scenario_id", ignore_index=True)
 
 

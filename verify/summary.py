@@ -7,7 +7,7 @@ from verify.results import read_scenarios
 
 def outcome_lines(folder, manifest) -> list[str]:
     """Outcomes with counts and rates, and the engine's throughput."""
-    df = read_scenarios(folder)
+    df = read_scenarios(folder, columns=["outcome"])
     n = len(df)
     lines = [f"{manifest['campaign']['name']}: {n} scenarios in {folder}"]
     counts = df["outcome"].value_counts()
