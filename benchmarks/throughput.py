@@ -135,9 +135,7 @@ def numpy_rate(n_steps: int = 30):
         mod.jnp = np
     rng, lookup, (state, noise, params, dt), _ = _scalar_inputs()
     lk = model.controller.Lookup(
-        lookup.points.astype(np.float32),
-        np.nan_to_num(lookup.headings).astype(np.float32),
-        lookup.counts,
+        *(np.asarray(a, np.float32) if a.dtype.kind == "f" else a for a in lookup)
     )
     params = params._replace(lookup=lk)
 

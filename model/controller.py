@@ -11,7 +11,8 @@ table and the controller parameters; there is no wind anywhere in its signature.
 3. Course check (remark 3.5). ``check_t`` counts GPS time since the last heading change,
    starting at ``-check_grace``: when it reaches 0 the checkpoint is the current fix; every
    ``check_window`` after that the course over ground from the checkpoint to the current
-   fix must be within ``check_tol`` of the target heading. If not, the next heading of the
+   fix must be within ``check_tol`` of the target heading (a boat that has not moved at
+   all fails). If not, the next heading of the
    site is taken (after the last, the first again). Either way the checkpoint moves to the
    current fix.
 4. Sail (section 3.2), without knowing the wind. After any heading change the search is in
@@ -52,6 +53,7 @@ import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from model.angles import deg_to_rad, wrap_pi
 
@@ -60,11 +62,34 @@ NO_SITE = -1
 
 
 class Lookup(NamedTuple):
-    """The mission's table, compiled offline: reference points and ordered headings."""
+    """The mission's table, compiled offline: reference points and ordered headings.
+
+    The headings' unit vectors are part of the table (computed once, offline, by
+    `make_lookup`): the controller projects on them instead of calling cos and sin, which
+    is cheaper on a microcontroller and makes the exported C controller compute with the
+    very same numbers.
+    """
 
     points: jnp.ndarray  # [S, 2] reference points (m, local ENU)
     headings: jnp.ndarray  # [S, H] headings (rad, math convention), padded past counts
     counts: jnp.ndarray  # [S] int32: number of headings of each site (>= 2)
+    east: jnp.ndarray  # [S, H] cos(heading)
+    north: jnp.ndarray  # [S, H] sin(heading)
+
+
+def make_lookup(points, headings, counts, dtype=jnp.float32) -> Lookup:
+    """The table from reference points (m), headings (rad) and counts; padding becomes 0."""
+    h = np.asarray(headings, dtype=np.float64)
+    valid = np.arange(h.shape[1])[None, :] < np.asarray(counts)[:, None]
+    h = np.where(valid, np.nan_to_num(h), 0.0)
+    as_f = lambda a: jnp.asarray(np.asarray(a, np.float64), dtype)  # noqa: E731
+    return Lookup(
+        points=as_f(points),
+        headings=as_f(h),
+        counts=jnp.asarray(counts, jnp.int32),
+        east=as_f(np.where(valid, np.cos(h), 0.0)),
+        north=as_f(np.where(valid, np.sin(h), 0.0)),
+    )
 
 
 class ControllerParams(NamedTuple):
@@ -193,14 +218,14 @@ def _fitted_speed(n, st, stt, sp, stp, p, age, dt):
     return jnp.where(den > 0.0, (n * stp - st * sp) / jnp.where(den > 0.0, den, 1.0), two_point)
 
 
-def _sail_search(cs: ControllerState, fix, gx, gy, target, on_course, restart, cp, dt):
+def _sail_search(cs: ControllerState, fix, gx, gy, east, north, on_course, restart, cp, dt):
     """Advance the sail search by one tick. Returns the updated search fields as a dict."""
     waiting = cs.phase == WAIT
     start = waiting & fix & on_course  # on course at last: the sweep begins at this fix
     trial_t = jnp.where(fix & ~waiting, cs.trial_t + dt, cs.trial_t)
     mark_age = cs.mark_age + dt
     # this fix's progress along the target since the mark, and its time (s)
-    p = (gx - cs.mark_x) * jnp.cos(target) + (gy - cs.mark_y) * jnp.sin(target)
+    p = (gx - cs.mark_x) * east + (gy - cs.mark_y) * north
     take = fix & ~waiting
     fit = [
         cs.fit_n + jnp.where(take, 1.0, 0.0),
@@ -276,12 +301,17 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     count = lookup.counts[at]
 
     # 3. Course check on the heading held so far (at the site held so far).
-    old_target = lookup.headings[jnp.maximum(cs.site, 0), cs.heading_idx]
+    old_at = jnp.maximum(cs.site, 0)
     check_t = jnp.where(fix, cs.check_t + dt, cs.check_t)
     grace_over = fix & (cs.check_t < 0.0) & (check_t >= 0.0)
     due = fix & (check_t >= cp.check_window)
-    cog = jnp.arctan2(gy - cs.check_y, gx - cs.check_x)
-    missed = jnp.abs(wrap_pi(cog - old_target)) > cp.check_tol
+    # the course over ground is within check_tol of the heading iff the displacement's
+    # projection on the heading is at least |displacement| cos(check_tol); no movement
+    # at all is a miss
+    dx, dy = gx - cs.check_x, gy - cs.check_y
+    along = dx * lookup.east[old_at, cs.heading_idx] + dy * lookup.north[old_at, cs.heading_idx]
+    dist = jnp.sqrt(dx * dx + dy * dy)
+    missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
     switched = due & missed & ~site_changed
     heading_idx = jnp.where(
         site_changed, 0, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
@@ -297,7 +327,9 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     target = jnp.where(site >= 0, lookup.headings[at, heading_idx], 0.0).astype(gx.dtype)
     error = wrap_pi(target - r.compass)
     on_course = r.compass_ok & (jnp.abs(error) <= cp.sail_on_course)
-    search = _sail_search(cs, fix, gx, gy, target, on_course, restart, cp, dt)
+    east = lookup.east[at, heading_idx]
+    north = lookup.north[at, heading_idx]
+    search = _sail_search(cs, fix, gx, gy, east, north, on_course, restart, cp, dt)
 
     # 5. Rudder.
     rudder = jnp.where(r.compass_ok & (site >= 0), rudder_law(error, cp), cs.rudder).astype(

@@ -199,10 +199,15 @@ def controller_step(c, r, table, cp, dt):
         grace_over = prev < 0.0 <= c["check_t"]
         due = c["check_t"] >= cp["check_window"]
         if due and not site_changed:
-            cog = math.atan2(gy - c["check_y"], gx - c["check_x"])
-            target = headings[old_site][c["heading_idx"]]
-            if abs(_wrap(cog - target)) > cp["check_tol"]:
+            # course over ground within check_tol of the heading? (no movement: a miss)
+            dx, dy = gx - c["check_x"], gy - c["check_y"]
+            dist = math.hypot(dx, dy)
+            if dist == 0.0:
                 switched = True
+            else:
+                cog = math.atan2(dy, dx)
+                target = headings[old_site][c["heading_idx"]]
+                switched = abs(_wrap(cog - target)) > cp["check_tol"]
     if site_changed:
         c["heading_idx"] = 0
     elif switched:

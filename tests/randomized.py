@@ -13,22 +13,18 @@ import math
 import numpy as np
 
 from model.boat import BoatParams, BoatState
-from model.controller import ControllerParams, ControllerState, Lookup
+from model.controller import ControllerParams, ControllerState, Lookup, make_lookup
 from model.environment import WindParams, WindState
 from model.sensors import SensorNoise, SensorParams, SensorState
 from model.step import SimParams, SimState, StepNoise
 
 
 def random_lookup(rng, n_sites=6, max_headings=3) -> Lookup:
+    """Random table; numpy arrays (float64), padding past each site's count."""
     counts = rng.integers(2, max_headings + 1, n_sites)
     headings = rng.uniform(-math.pi, math.pi, (n_sites, max_headings))
-    for s, c in enumerate(counts):
-        headings[s, c:] = np.nan  # padding must never be read
-    return Lookup(
-        points=rng.uniform(-1000.0, 1000.0, (n_sites, 2)),
-        headings=headings,
-        counts=counts.astype(np.int32),
-    )
+    lk = make_lookup(rng.uniform(-1000.0, 1000.0, (n_sites, 2)), headings, counts, np.float64)
+    return Lookup(*(np.asarray(a) for a in lk))
 
 
 def _near(rng, n, threshold, dt, p, spread):

@@ -9,7 +9,7 @@ import pytest
 
 from model.angles import deg_to_rad
 from model.boat import BoatParams, BoatState, derivatives, euler_step, sail
-from model.controller import ControllerParams, Lookup
+from model.controller import ControllerParams, make_lookup
 from model.environment import WindParams
 from model.sensors import SensorParams
 from model.step import SimParams, cast_floats, draw_noise, rollout, sim_init
@@ -126,11 +126,7 @@ def _closed_loop_end(dt):
             wind=WindParams(a0=0.3, psi0=heading - deg_to_rad(100.0)),
             sensors=SensorParams(),
             controller=ControllerParams(),
-            lookup=Lookup(
-                points=jnp.zeros((1, 2)),
-                headings=jnp.array([[heading, heading + 1.5]]),
-                counts=jnp.array([2], jnp.int32),
-            ),
+            lookup=make_lookup([[0.0, 0.0]], [[heading, heading + 1.5]], [2], jnp.float64),
         ),
         jnp.float64,
     )

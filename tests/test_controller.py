@@ -13,19 +13,20 @@ from model.controller import (
     SWEEP,
     WAIT,
     ControllerParams,
-    Lookup,
     controller_init,
     controller_step,
+    make_lookup,
 )
 from model.environment import WindParams
 from model.sensors import Readings, SensorParams
 from model.step import SimParams, cast_floats, draw_noise, sim_init, step
 
 F = jnp.float64
-LOOKUP = Lookup(
-    points=jnp.array([[0.0, 0.0], [1000.0, 0.0]], F),
-    headings=jnp.array([[0.0, math.pi / 2, math.pi], [math.pi / 2, -math.pi / 2, jnp.nan]], F),
-    counts=jnp.array([3, 2], jnp.int32),
+LOOKUP = make_lookup(
+    [[0.0, 0.0], [1000.0, 0.0]],
+    [[0.0, math.pi / 2, math.pi], [math.pi / 2, -math.pi / 2, 0.0]],
+    [3, 2],
+    F,
 )
 CP = cast_floats(ControllerParams(check_grace=10.0, check_window=20.0), F)
 tick = jax.jit(controller_step)

@@ -15,7 +15,7 @@ from randomized import random_batch, random_lookup, sample, table
 from model import reference
 from model.angles import wrap_pi
 from model.boat import BoatParams, BoatState
-from model.controller import ControllerParams, Lookup
+from model.controller import ControllerParams, make_lookup
 from model.environment import WindParams
 from model.sensors import SensorParams
 from model.step import SimParams, cast_floats, draw_noise, rollout, sim_init, step
@@ -26,11 +26,7 @@ FLOAT_TOL = {np.float64: 1e-9, np.float32: 1e-4}
 
 
 def _jax_lookup(lookup, dtype):
-    return Lookup(
-        points=jnp.asarray(lookup.points, dtype),
-        headings=jnp.asarray(lookup.headings, dtype),
-        counts=jnp.asarray(lookup.counts, jnp.int32),
-    )
+    return make_lookup(lookup.points, lookup.headings, lookup.counts, dtype)
 
 
 def _flatten_jax(new, info, i):
@@ -118,10 +114,11 @@ def _trajectory_setup(dtype):
     # 1 + pi) and the second is a beam reach along a line of sites: the boat must fail
     # the course check, switch, and cross cells, all within 10 minutes.
     upwind, beam = float(wrap_pi(1.0 + math.pi)), 1.0 + math.pi / 2
-    lookup = Lookup(
-        points=np.array([[0.0, 0.0], [-500.0, 550.0], [-1000.0, 1100.0], [800.0, -800.0]]),
-        headings=np.array([[upwind, beam, np.nan]] * 3 + [[beam, upwind, beam]]),
-        counts=np.array([2, 2, 2, 3], np.int32),
+    lookup = make_lookup(
+        np.array([[0.0, 0.0], [-500.0, 550.0], [-1000.0, 1100.0], [800.0, -800.0]]),
+        np.array([[upwind, beam, 0.0]] * 3 + [[beam, upwind, beam]]),
+        np.array([2, 2, 2, 3], np.int32),
+        np.float64,
     )
     params = SimParams(
         boat=BoatParams(p11=200.0),

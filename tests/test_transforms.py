@@ -1,11 +1,10 @@
 """The step under JAX transformations: jit equals eager, vmap equals a loop, no retracing."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from randomized import random_batch, random_lookup
 
-from model.controller import Lookup
+from model.controller import make_lookup
 from model.step import SimParams, step
 
 N = 16
@@ -15,11 +14,7 @@ def _batch(seed, dtype=np.float32):
     rng = np.random.default_rng(seed)
     lookup = random_lookup(rng)
     state, noise, params, dt = random_batch(rng, N, lookup, dtype)
-    lk = Lookup(
-        jnp.asarray(lookup.points, dtype),
-        jnp.asarray(lookup.headings, dtype),
-        jnp.asarray(lookup.counts),
-    )
+    lk = make_lookup(lookup.points, lookup.headings, lookup.counts, dtype)
     return state, noise, params._replace(lookup=lk), dt
 
 

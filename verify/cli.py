@@ -146,6 +146,24 @@ def mission_show(mission_file: Path, out: Path):
     return 0
 
 
+@cli.command("export-c")
+@MISSION_ARG
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for the C files.",
+)
+def export_c(mission_file: Path, out: Path):
+    """Write the mission's on-board controller as C99 for the microcontroller."""
+    from verify.export_c import export_c as write
+
+    cm = _compiled(mission_file)
+    for path in write(cm, out):
+        click.echo(f"wrote {path}")
+    return 0
+
+
 @cli.group("map")
 def map_group():
     """Real shorelines (GSHHG)."""

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from model.controller import Lookup
+from model.controller import Lookup, make_lookup
 from model.sensors import SensorNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
 from verify.raster import Raster, bilinear, stack
@@ -98,7 +98,7 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
     both = stack(cm.land_sdf, cm.area_sdf)
     sdf = Raster(jnp.asarray(both.values, dtype), as_f(both.x0), as_f(both.y0), as_f(both.res))
     return Context(
-        lookup=Lookup(as_f(cm.points), as_f(cm.headings), jnp.asarray(cm.counts, jnp.int32)),
+        lookup=make_lookup(cm.points, cm.headings, cm.counts, dtype),
         checks=Checks(
             sdf,
             as_f(m.target[0]),

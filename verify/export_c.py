@@ -1,0 +1,366 @@
+"""Export the on-board controller as C99 for the boat's microcontroller.
+
+The paper's offline part ends with "generate the C code for the microcontroller" (section
+3.1.1, step 4). `export_c` writes three files:
+
+* ``sailverify_controller.h``: the API (``sv_init``, ``sv_step``) and its structs;
+* ``sailverify_controller.c``: the same online controller as `model.controller`, line for
+  line, in float32 (site lookup, heading fallback, sail search, rudder, course check,
+  sensor-fault handling);
+* ``sailverify_tables.h``: the mission's sites, headings (radians and their unit vectors)
+  and the controller parameters as ``static const`` tables.
+
+No heap, no globals that change, nothing beyond ``<math.h>`` and ``<stdint.h>``; sizes are
+fixed at compile time. Every float constant is written as a hexadecimal float literal,
+bit for bit the float32 the JAX controller uses, so the two compute with the same numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from verify import __version__
+
+HEADER = """\
+#ifndef SAILVERIFY_CONTROLLER_H
+#define SAILVERIFY_CONTROLLER_H
+/* The wind-independent Voronoi sailboat controller (Xiao, Sliwka, Jaulin 2011), exported
+ * by sailverify __VERSION__ from mission "__NAME__" (sha256 __HASH__).
+ * Call sv_init once, then sv_step every control tick with the latest sensor readings.
+ * Angles in radians, counter-clockwise from east (x east, y north, metres).
+ */
+#include <stdint.h>
+
+#define SV_N_SITES __N_SITES__
+#define SV_MAX_HEADINGS __MAX_HEADINGS__
+
+typedef struct {
+    float gps_x, gps_y;  /* position fix, local metric frame (m) */
+    int gps_ok;          /* nonzero: the fix is valid this tick */
+    float compass;       /* heading (rad, counter-clockwise from east, in [-pi, pi)) */
+    int compass_ok;      /* nonzero: the compass reading is valid this tick */
+} sv_sensors;
+
+typedef struct {
+    float rudder;        /* rudder angle u1 (rad) */
+    float sheet;         /* mainsheet length u2 (rad) */
+    float target;        /* heading being steered (rad), for telemetry */
+} sv_commands;
+
+typedef struct {
+    int32_t site, heading_idx, phase, sweep_idx;
+    float climb_dir, best_sheet, best_speed, trial_t;
+    float mark_x, mark_y, mark_age;
+    float fit_n, fit_t, fit_tt, fit_p, fit_tp;
+    float check_t, check_x, check_y, rudder;
+} sv_state;
+
+enum { SV_WAIT = 0, SV_SWEEP = 1, SV_TRY = 2, SV_REF = 3, SV_NO_SITE = -1 };
+
+void sv_init(sv_state *s);
+void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out);
+
+#endif
+"""
+
+SOURCE = """\
+/* sailverify __VERSION__: on-board controller for mission "__NAME__" (sha256 __HASH__).
+ * A transcription of model/controller.py; keep the two in step (a test runs both). */
+#include <math.h>
+#include "sailverify_controller.h"
+#include "sailverify_tables.h"
+
+static float wrap_pi(float a)
+{
+    /* (a + pi) floor-mod 2 pi - pi, as jax.numpy's remainder */
+    float r = fmodf(a + SV_PI, SV_TWO_PI);
+    if (r != 0.0f && r < 0.0f) {
+        r += SV_TWO_PI;
+    }
+    return r - SV_PI;
+}
+
+static float clampf(float x, float lo, float hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+static float sheet_command(const sv_state *s)
+{
+    float step = (SV_SHEET_MAX - SV_SHEET_MIN) / (float)(SV_SWEEP_N - 1);
+    if (s->phase == SV_SWEEP) {
+        return SV_SHEET_MIN + step * (float)s->sweep_idx;
+    }
+    if (s->phase == SV_TRY) {
+        return clampf(s->best_sheet + s->climb_dir * SV_CLIMB_DELTA, SV_SHEET_MIN, SV_SHEET_MAX);
+    }
+    return s->best_sheet;
+}
+
+static float rudder_law(float e)
+{
+    if (fabsf(e) > SV_HALF_PI) {
+        return e >= 0.0f ? -SV_RUDDER_MAX : SV_RUDDER_MAX;
+    }
+    return -clampf(SV_RUDDER_GAIN * e, -SV_RUDDER_MAX, SV_RUDDER_MAX);
+}
+
+static void mark(sv_state *s, float gx, float gy)
+{
+    s->mark_x = gx;
+    s->mark_y = gy;
+    s->mark_age = 0.0f;
+    s->fit_n = 1.0f;
+    s->fit_t = 0.0f;
+    s->fit_tt = 0.0f;
+    s->fit_p = 0.0f;
+    s->fit_tp = 0.0f;
+}
+
+void sv_init(sv_state *s)
+{
+    s->site = SV_NO_SITE;
+    s->heading_idx = 0;
+    s->phase = SV_WAIT;
+    s->sweep_idx = 0;
+    s->climb_dir = 1.0f;
+    s->best_sheet = 0.5f * (SV_SHEET_MIN + SV_SHEET_MAX);
+    s->best_speed = -INFINITY;
+    s->trial_t = 0.0f;
+    mark(s, 0.0f, 0.0f);
+    s->check_t = -SV_CHECK_GRACE;
+    s->check_x = 0.0f;
+    s->check_y = 0.0f;
+    s->rudder = 0.0f;
+}
+
+static int32_t nearest_site(float x, float y)
+{
+    int32_t best = 0;
+    float best_d2 = INFINITY;
+    for (int32_t i = 0; i < SV_N_SITES; ++i) {
+        float dx = sv_points[i][0] - x, dy = sv_points[i][1] - y;
+        float d2 = dx * dx + dy * dy;
+        if (d2 < best_d2) {
+            best_d2 = d2;
+            best = i;
+        }
+    }
+    return best;
+}
+
+void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
+{
+    const sv_state c = *s; /* the state at the start of the tick */
+    const int fix = in->gps_ok != 0;
+    const float gx = in->gps_x, gy = in->gps_y;
+
+    /* 1-2. Site: the nearest reference point to the fix. */
+    const int32_t site = fix ? nearest_site(gx, gy) : c.site;
+    const int site_changed = site != c.site;
+    const int32_t at = site > 0 ? site : 0;
+
+    /* 3. Course check of the heading held so far. */
+    const int32_t old_at = c.site > 0 ? c.site : 0;
+    float check_t = fix ? c.check_t + dt : c.check_t;
+    const int grace_over = fix && c.check_t < 0.0f && check_t >= 0.0f;
+    const int due = fix && check_t >= SV_CHECK_WINDOW;
+    const float dx = gx - c.check_x, dy = gy - c.check_y;
+    const float along = dx * sv_east[old_at][c.heading_idx] + dy * sv_north[old_at][c.heading_idx];
+    const float dist = sqrtf(dx * dx + dy * dy);
+    const int missed = along < dist * SV_CHECK_COS_TOL || dist == 0.0f;
+    const int switched = due && missed && !site_changed;
+    int32_t heading_idx = c.heading_idx;
+    if (site_changed) {
+        heading_idx = 0;
+    } else if (switched) {
+        heading_idx = (c.heading_idx + 1) % sv_counts[at];
+    }
+    const int restart = site_changed || switched;
+    if (restart) {
+        check_t = -SV_CHECK_GRACE;
+    } else if (due) {
+        check_t = 0.0f;
+    }
+    s->site = site;
+    s->heading_idx = heading_idx;
+    s->check_t = check_t;
+    if (restart || grace_over || due) {
+        s->check_x = gx;
+        s->check_y = gy;
+    }
+
+    /* 4. Sail search toward the (possibly new) target. */
+    const float target = site >= 0 ? sv_headings[at][heading_idx] : 0.0f;
+    const float error = wrap_pi(target - in->compass);
+    const int on_course = in->compass_ok != 0 && fabsf(error) <= SV_SAIL_ON_COURSE;
+    const float east = sv_east[at][heading_idx], north = sv_north[at][heading_idx];
+    if (restart) {
+        /* wait for the boat to come on course, holding its trim (best_sheet kept) */
+        s->phase = SV_WAIT;
+        s->sweep_idx = 0;
+        s->climb_dir = 1.0f;
+        s->best_speed = -INFINITY;
+        s->trial_t = 0.0f;
+        mark(s, gx, gy);
+    } else {
+        const int waiting = c.phase == SV_WAIT;
+        const int take = fix && !waiting;
+        float mark_age = c.mark_age + dt;
+        const float p = (gx - c.mark_x) * east + (gy - c.mark_y) * north;
+        const float trial_t = take ? c.trial_t + dt : c.trial_t;
+        float fn = c.fit_n, ft = c.fit_t, ftt = c.fit_tt, fp = c.fit_p, ftp = c.fit_tp;
+        if (take) {
+            fn = c.fit_n + 1.0f;
+            ft = c.fit_t + mark_age;
+            ftt = c.fit_tt + mark_age * mark_age;
+            fp = c.fit_p + p;
+            ftp = c.fit_tp + mark_age * p;
+        }
+        s->trial_t = trial_t;
+        s->mark_age = mark_age;
+        s->fit_n = fn;
+        s->fit_t = ft;
+        s->fit_tt = ftt;
+        s->fit_p = fp;
+        s->fit_tp = ftp;
+        if (take && c.trial_t < SV_SAIL_SETTLE && trial_t >= SV_SAIL_SETTLE) {
+            mark(s, gx, gy); /* settled: the measurement starts here */
+        }
+        if (waiting && fix && on_course) {
+            s->phase = SV_SWEEP; /* on course at last: the sweep begins at this fix */
+            s->trial_t = 0.0f;
+            mark(s, gx, gy);
+        } else if (take && trial_t >= SV_SAIL_SETTLE + SV_SAIL_DWELL) {
+            /* a trial ends: least-squares speed along the target since the mark */
+            const float den = s->fit_n * s->fit_tt - s->fit_t * s->fit_t;
+            const float age = s->mark_age > dt ? s->mark_age : dt;
+            const float speed = den > 0.0f
+                ? (s->fit_n * s->fit_tp - s->fit_t * s->fit_p) / den
+                : p / age;
+            const float held = sheet_command(&c);
+            const int better = speed > c.best_speed;
+            if (c.phase == SV_SWEEP) {
+                if (better) {
+                    s->best_sheet = held;
+                    s->best_speed = speed;
+                }
+                s->sweep_idx = c.sweep_idx + 1;
+                s->phase = s->sweep_idx >= SV_SWEEP_N ? SV_TRY : SV_SWEEP;
+            } else if (c.phase == SV_TRY) {
+                if (better) {
+                    s->best_sheet = held;
+                    s->best_speed = speed;
+                } else {
+                    s->climb_dir = -c.climb_dir;
+                    s->phase = SV_REF;
+                }
+            } else { /* SV_REF: refresh the best's speed, then try again */
+                s->best_speed = speed;
+                s->phase = SV_TRY;
+            }
+            s->trial_t = 0.0f;
+            mark(s, gx, gy); /* the next trial measures from this fix */
+        }
+    }
+
+    /* 5. Rudder; held without a compass. */
+    if (in->compass_ok && site >= 0) {
+        s->rudder = rudder_law(error);
+    }
+    out->rudder = s->rudder;
+    out->sheet = sheet_command(s);
+    out->target = target;
+}
+"""
+
+
+def _f(x) -> str:
+    """A float32 as an exact C hexadecimal float literal."""
+    v = float(np.float32(x))
+    if v == float("inf"):
+        return "INFINITY"
+    return f"{v.hex()}f"
+
+
+def tables_text(cm, cp, name: str, sha: str) -> str:
+    """The generated tables header for a compiled mission and controller parameters."""
+    import jax.numpy as jnp
+
+    from model.controller import make_lookup
+
+    lk = make_lookup(cm.points, cm.headings, cm.counts, jnp.float32)
+    pts, hd, ea, no = (np.asarray(a) for a in (lk.points, lk.headings, lk.east, lk.north))
+    counts = np.asarray(lk.counts)
+    # cos(check_tol) exactly as the JAX controller computes it in float32
+    cos_tol = np.asarray(jnp.cos(jnp.float32(cp.check_tol)))
+    rows = lambda a: ",\n".join("    {" + ", ".join(_f(v) for v in r) + "}" for r in a)  # noqa: E731
+    lines = [
+        f'/* Generated by sailverify {__version__} from mission "{name}" (sha256 {sha}).',
+        " * Do not edit: run `sailverify export-c` again. */",
+        "#ifndef SAILVERIFY_TABLES_H",
+        "#define SAILVERIFY_TABLES_H",
+        "",
+        f"#define SV_PI {_f(np.pi)}",
+        f"#define SV_TWO_PI {_f(2 * np.pi)}",
+        f"#define SV_HALF_PI {_f(0.5 * np.pi)}",
+        f"#define SV_RUDDER_GAIN {_f(cp.rudder_gain)}",
+        f"#define SV_RUDDER_MAX {_f(cp.rudder_max)}",
+        f"#define SV_SHEET_MIN {_f(cp.sheet_min)}",
+        f"#define SV_SHEET_MAX {_f(cp.sheet_max)}",
+        f"#define SV_SWEEP_N {int(cp.sweep_n)}",
+        f"#define SV_CLIMB_DELTA {_f(cp.climb_delta)}",
+        f"#define SV_SAIL_ON_COURSE {_f(cp.sail_on_course)}",
+        f"#define SV_SAIL_SETTLE {_f(cp.sail_settle)}",
+        f"#define SV_SAIL_DWELL {_f(cp.sail_dwell)}",
+        f"#define SV_CHECK_GRACE {_f(cp.check_grace)}",
+        f"#define SV_CHECK_WINDOW {_f(cp.check_window)}",
+        f"#define SV_CHECK_COS_TOL {_f(cos_tol)}",
+        "",
+        "/* reference points (m) of the sites, in order */",
+        f"static const float sv_points[SV_N_SITES][2] = {{\n{rows(pts)}\n}};",
+        "/* headings (rad, counter-clockwise from east), tried in order; 0 past the count */",
+        f"static const float sv_headings[SV_N_SITES][SV_MAX_HEADINGS] = {{\n{rows(hd)}\n}};",
+        "/* their unit vectors: cos and sin of each heading */",
+        f"static const float sv_east[SV_N_SITES][SV_MAX_HEADINGS] = {{\n{rows(ea)}\n}};",
+        f"static const float sv_north[SV_N_SITES][SV_MAX_HEADINGS] = {{\n{rows(no)}\n}};",
+        "static const int32_t sv_counts[SV_N_SITES] = {" + ", ".join(map(str, counts)) + "};",
+        "",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _fill(text: str, **values) -> str:
+    for k, v in values.items():
+        text = text.replace(f"__{k}__", str(v))
+    return text
+
+
+def export_c(cm, folder) -> list[Path]:
+    """Write the three files for a compiled mission into ``folder``; returns their paths."""
+    from verify.atomic import atomic_path
+
+    m = cm.mission
+    folder = Path(folder)
+    values = dict(
+        VERSION=__version__,
+        NAME=m.name.replace('"', "'"),
+        HASH=m.sha256,
+        N_SITES=len(m.sites),
+        MAX_HEADINGS=cm.headings.shape[1],
+    )
+    files = {
+        "sailverify_controller.h": _fill(HEADER, **values),
+        "sailverify_controller.c": _fill(SOURCE, **values),
+        "sailverify_tables.h": tables_text(cm, m.controller, values["NAME"], m.sha256),
+    }
+    paths = []
+    for name, text in files.items():
+        with atomic_path(folder / name) as tmp:
+            tmp.write_text(text)
+        paths.append(folder / name)
+    return paths
