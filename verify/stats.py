@@ -1,0 +1,175 @@
+"""Robustness statistics of a results folder: outcome rates with exact bounds, per-site
+attribution and verdicts. Reads only the folder (manifest, scenarios, tracks).
+
+Rates carry exact Clopper-Pearson bounds (two-sided, 95 % by default): for k events in n
+trials, the lower bound is the alpha/2 quantile of Beta(k, n - k + 1) and the upper bound
+the 1 - alpha/2 quantile of Beta(k + 1, n - k) (0 and 1 at the ends).
+
+Attribution of a failure to a site (documented rule):
+
+* a collision or an escape belongs to the site the boat was in when it happened (its
+  nearest reference point at the end);
+* a timeout belongs to the site where the boat spent most of its last stretch: the track
+  samples of the last ``last_stretch_s`` seconds before the horizon (ties: lowest index);
+* a numerical failure belongs to no site (it is a fault of the simulation, reported
+  campaign-wide).
+
+A site's failure rate is its attributed failures over the scenarios that entered it
+(spent any time in its cell). Verdict: ``unsafe`` when any collision is attributed to it
+or the lower bound of its failure rate is above the threshold, ``marginal`` when only the
+upper bound is, ``ok`` otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from scipy.stats import beta
+
+FAILURES = ("collision", "escaped", "timeout", "numerical")
+DEFAULTS = {"threshold": 0.01, "confidence": 0.95, "sector_deg": 30.0, "last_stretch_s": 600.0}
+
+
+def clopper_pearson(k, n, confidence: float = 0.95):
+    """Exact two-sided bounds (lo, hi) for k successes in n trials; arrays broadcast."""
+    k, n = np.asarray(k, dtype=float), np.asarray(n, dtype=float)
+    a = 1.0 - confidence
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lo = np.where(k > 0, beta.ppf(a / 2, k, n - k + 1), 0.0)
+        hi = np.where(k < n, beta.ppf(1 - a / 2, k + 1, n - k), 1.0)
+    empty = n == 0
+    return np.where(empty, 0.0, lo), np.where(empty, 1.0, hi)
+
+
+def rate_table(outcomes: pd.Series, confidence: float, names=("reached", *FAILURES)):
+    """Count, rate and bounds of each outcome in a Series of outcome names."""
+    n = len(outcomes)
+    counts = outcomes.value_counts()
+    k = np.array([int(counts.get(o, 0)) for o in names])
+    lo, hi = clopper_pearson(k, n, confidence)
+    return pd.DataFrame(
+        {
+            "outcome": list(names),
+            "count": k,
+            "n": n,
+            "rate": k / max(n, 1),
+            "lower": lo,
+            "upper": hi,
+        }
+    )
+
+
+def sectors(wind_from_deg, width: float):
+    """Wind sector of each direction: the sector's start bearing, sectors centred on 0."""
+    return (np.floor(((np.asarray(wind_from_deg) + width / 2) % 360.0) / width) * width) % 360.0
+
+
+def attribute(df: pd.DataFrame, tracks: pd.DataFrame, horizon_s: float, last_stretch_s: float):
+    """Site index each failed scenario's failure belongs to (-1: none or not a failure)."""
+    site = np.full(len(df), -1, dtype=np.int64)
+    at_end = df["outcome"].isin(["collision", "escaped"]).to_numpy()
+    site[at_end] = df["end_site"].to_numpy()[at_end]
+    timeout = (df["outcome"] == "timeout").to_numpy()
+    if timeout.any() and not tracks.empty:
+        ids = df.loc[timeout, "scenario_id"]
+        last = tracks[
+            tracks["scenario_id"].isin(ids)
+            & (tracks["t_s"] > horizon_s - last_stretch_s)
+            & (tracks["site"] >= 0)
+        ]
+        modal = (
+            last.groupby(["scenario_id", "site"])
+            .size()
+            .reset_index(name="n")
+            .sort_values(["scenario_id", "n", "site"], ascending=[True, False, True])
+            .drop_duplicates("scenario_id")
+            .set_index("scenario_id")["site"]
+        )
+        mapped = ids.map(modal)
+        # a timeout with no track in its last stretch falls back to its end site
+        fallback = df.loc[timeout, "end_site"]
+        site[timeout] = np.where(mapped.isna(), fallback, mapped).astype(np.int64)
+    return site
+
+
+def site_table(df, tracks, names, settings):
+    """Per-site statistics and verdicts (one row per site, in order)."""
+    conf, thr = settings["confidence"], settings["threshold"]
+    owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"])
+    switches = _switches_by_site(tracks, len(names))
+    rows = []
+    for i, name in enumerate(names):
+        time_col = df[f"time_in_site_{i}_s"]
+        entered = int((time_col > 0).sum())
+        mine = owner == i
+        k = int(mine.sum())
+        collisions = int((mine & (df["outcome"] == "collision").to_numpy()).sum())
+        lo, hi = clopper_pearson(k, entered, conf)
+        verdict = "unsafe" if collisions > 0 or lo > thr else ("marginal" if hi > thr else "ok")
+        rows.append(
+            {
+                "site": i,
+                "name": name,
+                "entered": entered,
+                "failures": k,
+                "collisions": collisions,
+                "escapes": int((mine & (df["outcome"] == "escaped").to_numpy()).sum()),
+                "timeouts": int((mine & (df["outcome"] == "timeout").to_numpy()).sum()),
+                "failure_rate": k / entered if entered else 0.0,
+                "failure_lower": float(lo),
+                "failure_upper": float(hi),
+                "median_time_s": float(time_col[time_col > 0].median()) if entered else 0.0,
+                "heading_switches_per_entry": switches[i] / entered if entered else 0.0,
+                "verdict": verdict,
+            }
+        )
+    return pd.DataFrame(rows), owner
+
+
+def _switches_by_site(tracks: pd.DataFrame, n_sites: int) -> np.ndarray:
+    """Heading switches seen in the tracks (same site, new heading index), per site."""
+    out = np.zeros(n_sites)
+    if tracks.empty:
+        return out
+    t = tracks.sort_values(["scenario_id", "t_s"])
+    same = t["scenario_id"].to_numpy()[1:] == t["scenario_id"].to_numpy()[:-1]
+    site = t["site"].to_numpy()
+    hidx = t["heading_idx"].to_numpy()
+    switch = same & (site[1:] == site[:-1]) & (hidx[1:] != hidx[:-1]) & (site[1:] >= 0)
+    np.add.at(out, site[1:][switch], 1)
+    return out
+
+
+def sector_matrix(df, owner, n_sites, width, confidence):
+    """Failure rate per (site, wind sector): failures attributed there over entries there."""
+    sec = sectors(df["wind_from_deg"], width)
+    rows = []
+    for s in np.arange(0.0, 360.0, width):
+        in_sec = sec == s
+        for i in range(n_sites):
+            entered = int(((df[f"time_in_site_{i}_s"] > 0).to_numpy() & in_sec).sum())
+            k = int(((owner == i) & in_sec).sum())
+            lo, hi = clopper_pearson(k, entered, confidence)
+            rows.append(
+                {
+                    "site": i,
+                    "sector_deg": s,
+                    "entered": entered,
+                    "failures": k,
+                    "failure_rate": k / entered if entered else math.nan,
+                    "failure_lower": float(lo),
+                    "failure_upper": float(hi),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def settings_from(manifest: dict, overrides=None) -> dict:
+    """Thresholds: defaults, then the campaign's [report] table, then overrides."""
+    s = dict(DEFAULTS)
+    s.update(manifest["campaign"].get("report", {}))
+    s.update(overrides or {})
+    s["horizon_s"] = manifest["campaign"]["horizon_s"]
+    return s
