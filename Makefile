@@ -21,6 +21,7 @@ demo: $(STAMP)
 	$(VENV)/bin/sailverify mission check campaigns/brest_gulf/mission.toml
 	$(VENV)/bin/sailverify mission show campaigns/brest_gulf/mission.toml --out $(OUT)/brest_gulf/mission.png
 	$(VENV)/bin/sailverify run campaigns/brest_gulf/campaign.toml --out $(OUT)/brest_gulf/campaign --force
+	$(VENV)/bin/sailverify report $(OUT)/brest_gulf/campaign
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2

@@ -92,6 +92,7 @@ class Campaign:
     record_every_s: float  # track sample interval, also the noise block (s)
     dists: dict  # column -> Dist, every varied quantity
     sha256: str  # of the campaign file and of the mission's files
+    report: dict = None  # [report] thresholds: threshold, confidence, sector_deg, last_stretch_s
 
     @property
     def horizon_steps(self) -> int:
@@ -114,6 +115,7 @@ class Campaign:
             "chunk_size": self.chunk_size,
             "record_every_s": self.record_every_s,
             "distributions": {k: d.describe() for k, d in self.dists.items()},
+            "report": dict(self.report or {}),
             "sha256": self.sha256,
         }
 
@@ -171,6 +173,14 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
         d = _dist(t, key, bounds)
         if d is not None:
             dists[column] = d
+    rep = doc.table("report")
+    report = {
+        "threshold": rep.number("failure_threshold", 0.01, min=0.0, max=1.0),
+        "confidence": rep.number("confidence", 0.95, min=0.5, max=0.9999),
+        "sector_deg": rep.number("sector_deg", 30.0, min=1.0, max=180.0),
+        "last_stretch_s": rep.number("last_stretch_s", 600.0, min=0.0, min_open=True),
+    }
+    rep.done()
     ctrl = doc.table("controller")
     for key, (_, _, bounds) in CONTROLLER_KEYS.items():
         d = _dist(ctrl, key, bounds if bounds is not None else dict(min=2))
@@ -200,7 +210,9 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
         chunk = chunk_size
     h = hashlib.sha256(path.read_bytes())
     h.update(mission.sha256.encode())
-    return Campaign(name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest())
+    return Campaign(
+        name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest(), report
+    )
 
 
 def _default_start_heading(m: Mission) -> float:

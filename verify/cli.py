@@ -224,6 +224,34 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
 
 @cli.command()
 @click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--threshold", type=click.FloatRange(0.0, 1.0), help="Failure-rate threshold.")
+@click.option(
+    "--sector", "sector_deg", type=click.FloatRange(1.0, 180.0), help="Wind sector width (deg)."
+)
+def report(folder, threshold, sector_deg):
+    """Statistics, figures and an HTML report of a finished results folder."""
+    from reports.report import build
+    from verify.stats import analyze
+
+    overrides = {
+        k: v for k, v in (("threshold", threshold), ("sector_deg", sector_deg)) if v is not None
+    }
+    summary = analyze(folder, overrides)
+    index = build(folder)
+    click.echo(
+        f"verdict: {summary['verdict']}"
+        + (f" (unsafe: {', '.join(summary['unsafe_sites'])})" if summary["unsafe_sites"] else "")
+    )
+    for o, r in summary["outcomes"].items():
+        click.echo(
+            f"  {o:<10} {100 * r['rate']:6.2f} % [{100 * r['lower']:.2f}, {100 * r['upper']:.2f}]"
+        )
+    click.echo(f"wrote {index}")
+    return 0
+
+
+@cli.command()
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--scenario", type=click.IntRange(min=0), required=True, help="Scenario id.")
 @click.option(
     "--out",

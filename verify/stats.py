@@ -173,3 +173,112 @@ def settings_from(manifest: dict, overrides=None) -> dict:
     s.update(overrides or {})
     s["horizon_s"] = manifest["campaign"]["horizon_s"]
     return s
+
+
+def analyze(folder, overrides=None) -> dict:
+    """Statistics of a finished results folder; writes sites.parquet, summary.json and
+    summary.md there (atomically) and returns the summary."""
+    import json
+    from pathlib import Path
+
+    from verify.atomic import atomic_path
+    from verify.errors import InputError
+    from verify.results import read_manifest, read_scenarios, read_tracks
+
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    if manifest is None:
+        raise InputError(folder, "manifest.json", "not a results folder (no manifest.json)")
+    if manifest.get("status") != "complete":
+        raise InputError(
+            folder,
+            "manifest.json",
+            "the campaign is not finished: sailverify run ... --resume first",
+        )
+    s = settings_from(manifest, overrides)
+    df = read_scenarios(folder)
+    names = manifest["mission"]["sites"]
+    tracks = read_tracks(folder, df.loc[df["outcome"] == "timeout", "scenario_id"])
+    sites, owner = site_table(df, tracks, names, s)
+    matrix = sector_matrix(df, owner, len(names), s["sector_deg"], s["confidence"])
+    overall = rate_table(df["outcome"], s["confidence"])
+    sec = sectors(df["wind_from_deg"], s["sector_deg"])
+    by_sector = []
+    for c in np.arange(0.0, 360.0, s["sector_deg"]):
+        t = rate_table(df.loc[sec == c, "outcome"], s["confidence"])
+        r = t.set_index("outcome").loc["reached"]
+        by_sector.append(
+            {
+                "sector_deg": float(c),
+                "n": int(r["n"]),
+                "reached": int(r["count"]),
+                "rate": float(r["rate"]),
+                "lower": float(r["lower"]),
+                "upper": float(r["upper"]),
+            }
+        )
+    unsafe = sites.loc[sites["verdict"] == "unsafe", "name"].tolist()
+    marginal = sites.loc[sites["verdict"] == "marginal", "name"].tolist()
+    summary = {
+        "campaign": manifest["campaign"]["name"],
+        "campaign_sha256": manifest["campaign"]["sha256"],
+        "mission": manifest["mission"]["name"],
+        "mission_sha256": manifest["mission"]["sha256"],
+        "scenarios": int(len(df)),
+        "settings": {k: s[k] for k in ("threshold", "confidence", "sector_deg", "last_stretch_s")},
+        "verdict": "unsafe" if unsafe else ("marginal" if marginal else "ok"),
+        "unsafe_sites": unsafe,
+        "marginal_sites": marginal,
+        "outcomes": {
+            r.outcome: {
+                "count": int(r.count),
+                "rate": float(r.rate),
+                "lower": float(r.lower),
+                "upper": float(r.upper),
+            }
+            for r in overall.itertuples()
+        },
+        "success_by_sector": by_sector,
+        "sites": json.loads(sites.to_json(orient="records")),
+        "clearance_m": {
+            q: float(df["min_clearance_m"].quantile(float(q))) for q in ("0.01", "0.05", "0.5")
+        },
+    }
+    with atomic_path(folder / "sites.parquet") as tmp:
+        sites.to_parquet(tmp, index=False)
+    with atomic_path(folder / "site_sectors.parquet") as tmp:
+        matrix.to_parquet(tmp, index=False)
+    with atomic_path(folder / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2))
+    with atomic_path(folder / "summary.md") as tmp:
+        tmp.write_text(summary_markdown(summary))
+    return summary
+
+
+def summary_markdown(s: dict) -> str:
+    """A short Markdown summary that fits a CI job summary."""
+    pct = lambda r: f"{100 * r['rate']:.1f} % [{100 * r['lower']:.1f}, {100 * r['upper']:.1f}]"  # noqa: E731
+    lines = [
+        f"## sailverify: {s['mission']} ({s['scenarios']} scenarios): **{s['verdict'].upper()}**",
+        "",
+        "| outcome | count | rate [95 % bounds] |",
+        "|---|---:|---:|",
+    ]
+    lines += [f"| {o} | {r['count']} | {pct(r)} |" for o, r in s["outcomes"].items()]
+    lines += [
+        "",
+        "| site | verdict | entered | failures | failure rate [bounds] |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for site in s["sites"]:
+        r = {
+            "rate": site["failure_rate"],
+            "lower": site["failure_lower"],
+            "upper": site["failure_upper"],
+        }
+        lines.append(
+            f"| {site['name']} | {site['verdict']} | {site['entered']} | "
+            f"{site['failures']} | {pct(r)} |"
+        )
+    lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,130 @@
+"""The report: a purpose-built unsafe site is found, the page shows every figure."""
+
+import json
+import shutil
+import subprocess
+
+import pandas as pd
+import pytest
+from campaign_files import purpose_built, tiny_campaign
+
+from verify.campaign import load_campaign
+from verify.cli import main
+from verify.results import read_manifest, write_manifest
+from verify.runner import run_campaign
+
+SHORE = json.dumps(
+    {
+        "type": "Polygon",
+        "coordinates": [[[0, 2500], [4000, 2500], [4000, 3000], [0, 3000], [0, 2500]]],
+    }
+)
+TWO_SITES = """
+[[sites]]
+name = "straight at the shore"
+point = [2500.0, 1000.0]
+headings_deg = [0.0, 30.0]
+"""
+
+
+def run_cli(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in args])
+    out = capsys.readouterr()
+    return e.value.code, out.out, out.err
+
+
+def test_a_heading_straight_at_the_shore_makes_exactly_that_site_unsafe(tmp_path, capsys):
+    c = purpose_built(
+        tmp_path,
+        "shore ahead",
+        start=(500, 1000),
+        target=(3800, 1000),
+        headings=(90, 60),
+        wind_from=270,
+        land=SHORE,
+        n=64,
+        horizon=1800.0,
+        area="0.0, 0.0, 4000.0, 3000.0",
+    )
+    m = tmp_path / "mission.toml"
+    text = (
+        m.read_text()
+        .replace('name = "only"', 'name = "open water"')
+        .replace("[boat]", TWO_SITES + "\n[boat]")
+    )
+    m.write_text(text)
+    run_campaign(load_campaign(c), tmp_path / "out", quiet=True)
+    code, out, err = run_cli(["report", tmp_path / "out"], capsys)
+    assert code == 0, err
+    sites = pd.read_parquet(tmp_path / "out" / "sites.parquet")
+    verdict = dict(zip(sites["name"], sites["verdict"], strict=True))
+    assert verdict["straight at the shore"] == "unsafe"
+    assert verdict["open water"] != "unsafe"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["verdict"] == "unsafe" and summary["unsafe_sites"] == ["straight at the shore"]
+
+
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rep")
+    c = tiny_campaign(d / "c", [("horizon_s = 900.0", "horizon_s = 600.0")])
+    run_campaign(load_campaign(c, scenarios=256, chunk_size=256), d / "out", quiet=True)
+    main_args = ["report", str(d / "out")]
+    with pytest.raises(SystemExit) as e:
+        main(main_args)
+    assert e.value.code == 0
+    return d / "out"
+
+
+def test_report_writes_page_figures_and_summaries(reported):
+    out = reported
+    html = (out / "report" / "index.html").read_text()
+    images = [p for p in (out / "report").glob("*.png")]
+    assert len(images) == 7 and all(p.stat().st_size > 20_000 for p in images)
+    for img in images:
+        assert f'src="{img.name}"' in html  # relative: opens offline from the folder
+    assert html.index("Verdict") < html.index("<h2>Figures</h2>") < html.index("Campaign settings")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenarios"] == 256 and len(summary["sites"]) == 3
+    total = sum(r["count"] for r in summary["outcomes"].values())
+    assert total == 256
+    assert summary["mission_sha256"] == read_manifest(out)["mission"]["sha256"]
+    md = (out / "summary.md").read_text()
+    assert "| outcome | count |" in md and summary["verdict"].upper() in md
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it with apt-get)"
+)
+def test_page_renders_in_headless_chromium_with_every_image(reported, tmp_path):
+    url = (reported / "report" / "index.html").as_uri()
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--virtual-time-budget=10000",
+    ]
+    dom = subprocess.run(
+        [CHROMIUM, *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120
+    ).stdout
+    assert 'data-images="7"' in dom and 'data-loaded="7"' in dom, dom[:300]
+
+
+def test_report_refuses_an_unfinished_campaign(reported, tmp_path, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(reported, copy)
+    m = read_manifest(copy)
+    m["status"] = "running"
+    write_manifest(copy, m)
+    code, _, err = run_cli(["report", copy], capsys)
+    assert code == 2 and "not finished" in err and len(err.strip().splitlines()) == 1
