@@ -89,6 +89,11 @@ def test_report_writes_page_figures_and_summaries(reported):
     assert summary["scenarios"] == 256 and len(summary["sites"]) == 3
     total = sum(r["count"] for r in summary["outcomes"].values())
     assert total == 256
+    sectors = summary["success_by_sector"]
+    assert len(sectors) == 12 and sum(x["n"] for x in sectors) == 256
+    for x in sectors:  # every outcome per sector, with bounds around the rate
+        assert sum(o["count"] for o in x["outcomes"].values()) == x["n"]
+        assert all(o["lower"] <= o["rate"] <= o["upper"] for o in x["outcomes"].values())
     assert summary["mission_sha256"] == read_manifest(out)["mission"]["sha256"]
     md = (out / "summary.md").read_text()
     assert "| outcome | count |" in md and summary["verdict"].upper() in md

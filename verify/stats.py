@@ -205,8 +205,17 @@ def analyze(folder, overrides=None) -> dict:
     sec = sectors(df["wind_from_deg"], s["sector_deg"])
     by_sector = []
     for c in np.arange(0.0, 360.0, s["sector_deg"]):
-        t = rate_table(df.loc[sec == c, "outcome"], s["confidence"])
-        r = t.set_index("outcome").loc["reached"]
+        t = rate_table(df.loc[sec == c, "outcome"], s["confidence"]).set_index("outcome")
+        r = t.loc["reached"]
+        outcomes = {
+            o: {
+                "count": int(v["count"]),
+                "rate": float(v["rate"]),
+                "lower": float(v["lower"]),
+                "upper": float(v["upper"]),
+            }
+            for o, v in t.iterrows()
+        }
         by_sector.append(
             {
                 "sector_deg": float(c),
@@ -215,6 +224,7 @@ def analyze(folder, overrides=None) -> dict:
                 "rate": float(r["rate"]),
                 "lower": float(r["lower"]),
                 "upper": float(r["upper"]),
+                "outcomes": outcomes,
             }
         )
     unsafe = sites.loc[sites["verdict"] == "unsafe", "name"].tolist()
