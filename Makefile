@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= results
 
-.PHONY: demo test lint format clean venv
+.PHONY: demo test gate lint format clean venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
+
+# The project judged by its own tool: a small Brest Gulf campaign, gated (see ci.toml).
+gate: $(STAMP)
+	$(VENV)/bin/sailverify run campaigns/brest_gulf/ci.toml --out $(OUT)/ci-gate --force --quiet
+	$(VENV)/bin/sailverify gate $(OUT)/ci-gate
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -93,6 +93,7 @@ class Campaign:
     dists: dict  # column -> Dist, every varied quantity
     sha256: str  # of the campaign file and of the mission's files
     report: dict = None  # [report] thresholds: threshold, confidence, sector_deg, last_stretch_s
+    gate: dict = None  # [gate] thresholds (see verify.gate)
 
     @property
     def horizon_steps(self) -> int:
@@ -116,6 +117,7 @@ class Campaign:
             "record_every_s": self.record_every_s,
             "distributions": {k: d.describe() for k, d in self.dists.items()},
             "report": dict(self.report or {}),
+            "gate": dict(self.gate or {}),
             "sha256": self.sha256,
         }
 
@@ -181,6 +183,16 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
         "last_stretch_s": rep.number("last_stretch_s", 600.0, min=0.0, min_open=True),
     }
     rep.done()
+    gate_t = doc.table("gate")
+    gate = {
+        "min_success": gate_t.number("min_success", 0.95, min=0.0, max=1.0),
+        "max_collision": gate_t.number("max_collision", 0.01, min=0.0, max=1.0),
+        "clearance_quantile": gate_t.number("clearance_quantile", 0.01, min=0.0, max=1.0),
+        "min_clearance_m": gate_t.number("min_clearance_m", mission.hull_margin_m),
+        "allow_unsafe_sites": _boolean(gate_t, "allow_unsafe_sites", False),
+        "alpha": gate_t.number("alpha", 0.05, min=0.0, min_open=True, max=0.5),
+    }
+    gate_t.done()
     ctrl = doc.table("controller")
     for key, (_, _, bounds) in CONTROLLER_KEYS.items():
         d = _dist(ctrl, key, bounds if bounds is not None else dict(min=2))
@@ -211,8 +223,15 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
     h = hashlib.sha256(path.read_bytes())
     h.update(mission.sha256.encode())
     return Campaign(
-        name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest(), report
+        name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest(), report, gate
     )
+
+
+def _boolean(t: Table, key: str, default: bool) -> bool:
+    value, present = t._get(key, default, False)
+    if present and not isinstance(value, bool):
+        raise t.error(key, "expected true or false")
+    return value
 
 
 def _default_start_heading(m: Mission) -> float:

@@ -146,6 +146,61 @@ def mission_show(mission_file: Path, out: Path):
     return 0
 
 
+@cli.command("gate")
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--baseline",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Results folder to compare against.",
+)
+@click.option(
+    "--min-success",
+    type=click.FloatRange(0.0, 1.0),
+    help="Lowest acceptable lower bound of the arrival rate.",
+)
+@click.option(
+    "--max-collision",
+    type=click.FloatRange(0.0, 1.0),
+    help="Highest acceptable upper bound of the collision rate.",
+)
+@click.option(
+    "--clearance-quantile",
+    type=click.FloatRange(0.0, 1.0),
+    help="Quantile of the minimum clearance that is checked.",
+)
+@click.option("--min-clearance", type=float, help="Lowest acceptable clearance quantile (m).")
+@click.option(
+    "--allow-unsafe-sites", is_flag=True, default=None, help="Do not fail on unsafe sites."
+)
+def gate_command(
+    folder,
+    baseline,
+    min_success,
+    max_collision,
+    clearance_quantile,
+    min_clearance,
+    allow_unsafe_sites,
+):
+    """Pass (exit 0) or fail (exit 1) a finished campaign, alone or against a baseline."""
+    from verify.gate import gate
+
+    result = gate(
+        folder,
+        baseline,
+        {
+            "min_success": min_success,
+            "max_collision": max_collision,
+            "clearance_quantile": clearance_quantile,
+            "min_clearance_m": min_clearance,
+            "allow_unsafe_sites": allow_unsafe_sites,
+        },
+    )
+    for c in result["checks"]:
+        click.echo(f"{'PASS' if c['pass'] else 'FAIL'} {c['check']}: {c['detail']}")
+    click.echo(f"gate: {'pass' if result['pass'] else 'FAIL'} (summary in {folder}/summary.md)")
+    return 0 if result["pass"] else 1
+
+
 @cli.command("export-c")
 @MISSION_ARG
 @click.option(

@@ -23,6 +23,7 @@ import shapely
 
 MAX_CELLS = 12_500_000  # 50 MB of float32
 SEGMENT_VERTICES = 4
+FAR_M = 1e7  # the distance to a boundary that does not exist (m)
 
 
 class Raster(NamedTuple):
@@ -45,7 +46,8 @@ def signed_distance(geom, x, y) -> np.ndarray:
     """Exact signed distance (m) from points to the boundary of ``geom``: > 0 outside."""
     x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
     if geom.is_empty:
-        return np.full(x.shape, np.inf)
+        # no boundary at all (open water): far, but finite, so that interpolation stays finite
+        return np.full(x.shape, FAR_M)
     coords = []
     for line in getattr(geom.boundary, "geoms", [geom.boundary]):
         c = np.asarray(line.coords)
