@@ -26,8 +26,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
 
-# The project judged by its own tool: a small Brest Gulf campaign, gated (see ci.toml).
+# The project judged by its own tool: the shipped missions audited (the lake must pass;
+# the Brest Gulf mission is known to fail, so its audit is printed, not gating), and a
+# small Brest Gulf campaign gated against regressions (see ci.toml).
 gate: $(STAMP)
+	$(VENV)/bin/sailverify audit campaigns/lake_tycolo/mission.toml --no-sweep --out $(OUT)/audit-lake
+	-$(VENV)/bin/sailverify audit campaigns/brest_gulf/mission.toml --no-sweep --out $(OUT)/audit-brest
 	$(VENV)/bin/sailverify run campaigns/brest_gulf/ci.toml --out $(OUT)/ci-gate --force --quiet
 	$(VENV)/bin/sailverify gate $(OUT)/ci-gate
 

@@ -276,3 +276,42 @@ def track_figure(mission_folder, trace, title: str):
     ax.plot(x[-1:], y[-1:], "X", color="k", ms=10, zorder=12)
     fig.colorbar(sc, ax=ax, shrink=0.7, label="time (min)")
     return fig
+
+
+def wind_rose(runs):
+    """Outcome of the audit's deterministic runs against the wind's FROM direction."""
+    import pandas as pd
+
+    df = pd.DataFrame(runs)
+    speeds = sorted(df["wind_speed_mps"].unique())
+    winds = np.sort(df["wind_from_deg"].unique())
+    width = np.deg2rad(360.0 / len(winds))
+    fig = plt.figure(figsize=(7.5, 7.5))
+    ax = fig.add_subplot(projection="polar")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)
+    colours = {
+        "reached": "tab:green",
+        "collision": "red",
+        "escaped": "darkorange",
+        "timeout": "purple",
+        "numerical": "black",
+    }
+    for k, a in enumerate(speeds):
+        sel = df[df["wind_speed_mps"] == a].set_index("wind_from_deg").loc[winds]
+        ax.bar(
+            np.deg2rad(winds),
+            0.9,
+            width=width,
+            bottom=k + 0.5,
+            color=[colours.get(o, "grey") for o in sel["outcome"]],
+            edgecolor="white",
+            lw=0.5,
+        )
+    ax.set_yticks(np.arange(len(speeds)) + 0.95, [f"{a:g} m/s" for a in speeds], fontsize=8)
+    ax.set_ylim(0, len(speeds) + 0.5)
+    for name, c in colours.items():
+        ax.bar([0], [0], color=c, label=name)
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.14), ncol=5, frameon=False)
+    ax.set_title("Audit wind sweep: outcome by wind FROM direction (rings: wind speed)", pad=20)
+    return fig

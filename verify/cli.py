@@ -146,6 +146,94 @@ def mission_show(mission_file: Path, out: Path):
     return 0
 
 
+@cli.command("audit")
+@MISSION_ARG
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for audit.json and the figures (default: audit.json here).",
+)
+@click.option(
+    "--wind-step",
+    type=click.FloatRange(1.0, 90.0),
+    default=5.0,
+    show_default=True,
+    help="Wind direction grid (deg).",
+)
+@click.option("--no-sweep", is_flag=True, help="Static checks only (no engine runs).")
+def audit_command(mission_file, out, wind_step, no_sweep):
+    """Check a mission's heading assignment before deployment (exit 1 if anything fails)."""
+    import json
+
+    from verify.atomic import atomic_path
+    from verify.audit import audit
+
+    if not no_sweep:
+        _use_all_cores()
+    cm = _compiled(mission_file)
+    result = audit(cm, wind_step, sweep=not no_sweep)
+    click.echo(
+        f"audit of {cm.mission.name!r}: no-go half-angle "
+        f"{result['no_go_half_angle_deg']:.1f} deg, start in {result['start_site']!r},"
+        f" target in {result['target_site']!r}"
+    )
+    click.echo(
+        f"  {'site':<22} {'geometry':<9} {'sailable':<9} {'obstacles':<10} {'progress':<9} verdict"
+    )
+    for s in result["sites"]:
+        c = s["checks"]
+        mark = lambda ok: "ok" if ok else "FAIL"  # noqa: E731
+        click.echo(
+            f"  {s['name']:<22} {mark(c['geometry']):<9} {mark(c['sailability']):<9} "
+            f"{mark(c['obstacles']):<10} {mark(c['progress']):<9} {s['verdict']}"
+            + ("" if s["on_route"] else " (not on any route)")
+        )
+        for r in s["unsailable_winds_deg"]:
+            click.echo(f"      no sailable heading for winds from {r[0]:g} to {r[1]:g} deg")
+        for a in s["aground"]:
+            click.echo(
+                f"      heading {a['heading_deg']:g} reaches land at {a['land_at_m']:.0f} m,"
+                f" inside its cell (edge at {a['cell_exit_at_m']:.0f} m)"
+            )
+        for f in s["progress_failures"][:4]:
+            winds = ", ".join(f"{a:g}-{b:g}" for a, b in f["winds_deg"])
+            click.echo(f"      {f['reason']} for winds from {winds} deg")
+    if "sweep" in result:
+        sw = result["sweep_summary"]
+        click.echo(
+            f"wind sweep: {sw['reached']} of {sw['runs']} deterministic runs reach the target"
+        )
+        if sw["failed_winds_deg"]:
+            click.echo(
+                "  failing for winds from: "
+                + ", ".join(f"{w:g}" for w in sw["failed_winds_deg"])
+                + " deg"
+            )
+    path = (out or Path(".")) / "audit.json"
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(result, indent=2))
+    click.echo(f"wrote {path}")
+    if out is not None:
+        import tempfile
+
+        from reports.figures import mission_map, wind_rose
+        from verify.mission import write_geometry
+
+        failing = [s["name"] for s in result["sites"] if s["verdict"] == "fail"]
+        with tempfile.TemporaryDirectory() as tmp:
+            write_geometry(cm, tmp)
+            fig = mission_map(
+                tmp,
+                highlight=failing,
+                title=f"Audit of {cm.mission.name}: failing sites outlined red",
+            )
+        _write_figure(fig, out / "audit_map.png")
+        if "sweep" in result:
+            _write_figure(wind_rose(result["sweep"]), out / "audit_wind_rose.png")
+    click.echo(f"audit: {result['verdict'].upper()}")
+    return 0 if result["verdict"] == "pass" else 1
+
+
 @cli.command("gate")
 @click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
 @click.option(

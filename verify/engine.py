@@ -247,13 +247,18 @@ def lanes(n: int, devices: int = 1) -> int:
     return int(math.ceil(n / m) * m)
 
 
-def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32):
-    """Pytrees for a padded batch of scenarios: (keys, params, start, padding, columns)."""
+def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None):
+    """Pytrees for a padded batch of scenarios: (keys, params, start, padding, columns).
+
+    ``cols`` gives the scenarios' columns directly (the audit's wind sweep); by default
+    they are sampled from the campaign's distributions.
+    """
     from verify.campaign import sample_columns, scenario_keys, scenario_params
 
     ids = np.asarray(ids, dtype=np.int64)
     pad = n_lanes - len(ids)
-    cols = sample_columns(campaign, ids)
+    if cols is None:
+        cols = sample_columns(campaign, ids)
     boat, wind, sensors, controller, start = scenario_params(campaign, cols)
     padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a  # noqa: E731
     params = SimParams(boat, wind, sensors, controller, lookup=None)
@@ -264,3 +269,26 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32):
     params = cast_floats(params, dtype)
     start = cast_floats(start, dtype)
     return keys, params, start, jnp.asarray(padding), cols
+
+
+def run_to_end(
+    compiled, carry, keys, params, ctx, horizon_steps: int, steps: int, n_real: int, on_segment=None
+):
+    """Run segments until the real scenarios have all ended or the horizon is reached.
+
+    Returns the final carry and the track samples of every segment (numpy);
+    ``on_segment(ended, steps_so_far)`` is called after each segment (progress).
+    """
+    samples, first = [], 0
+    horizon_blocks = -(-horizon_steps // steps)
+    while first < horizon_blocks:
+        carry, s = compiled(carry, keys, params, ctx, first)
+        samples.append(jax.tree.map(np.asarray, s))
+        first += BLOCKS_PER_SEGMENT
+        outcome = np.asarray(carry.rec.outcome)[:n_real]
+        ended = int(np.sum(outcome != RUNNING))
+        if on_segment is not None:
+            on_segment(ended, int(np.sum(np.asarray(carry.rec.end_step)[:n_real])))
+        if ended == n_real:
+            break
+    return carry, samples

@@ -115,16 +115,17 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
             if compiled is None:
                 compiled = segment.lower(carry, keys, params, ctx_d, 0).compile()
                 timings["compile_s"] = round(time.perf_counter() - t0, 3)
-            samples, first = [], 0
-            horizon_blocks = -(-campaign.horizon_steps // steps)
-            while first < horizon_blocks:
-                carry, s = compiled(carry, keys, params, ctx_d, first)
-                samples.append(jax.tree.map(np.asarray, s))
-                first += E.BLOCKS_PER_SEGMENT
-                ended = int(np.sum(np.asarray(carry.rec.outcome)[: len(ids)] != E.RUNNING))
-                progress.chunk(ended, int(np.sum(np.asarray(carry.rec.end_step)[: len(ids)])))
-                if ended == len(ids):
-                    break
+            carry, samples = E.run_to_end(
+                compiled,
+                carry,
+                keys,
+                params,
+                ctx_d,
+                campaign.horizon_steps,
+                steps,
+                len(ids),
+                progress.chunk,
+            )
             real = len(ids)
             rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)
             end = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.sim.boat)

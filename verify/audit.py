@@ -1,0 +1,282 @@
+"""Audit a mission before deployment: static checks of the heading assignment per site,
+and a deterministic sweep of every wind direction through the engine.
+
+Checks (each per site, with the paper's remarks):
+
+* geometry: reference point in water and in the area, at least two headings (the start
+  and the target are checked the same way);
+* sailability (remark 3.1): with the boat's no-go half-angle from its polar, the wind
+  directions for which none of the site's headings can be sailed;
+* obstacles (remark 3.4): a heading that, followed from the reference point, comes within
+  the hull margin of land before it leaves the site's cell;
+* progress (remark 3.3): each heading, followed from the reference point, leads into
+  another cell, onto land, or out of the area. For each wind on a grid the controller
+  takes the first sailable heading, which gives each cell a successor; a cell from which
+  the successors never reach the target's cell (land, the area's edge, no sailable
+  heading, or a cycle) fails for that wind. Only cells on some route from the start count
+  toward the verdict; the others are listed.
+* wind sweep: one deterministic run (no waves, no sensor noise) from the start for every
+  wind direction on the grid and a few wind speeds; the paper claims arrival "in any
+  given wind direction".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Point
+
+from model.angles import deg_to_rad, rad_to_deg
+
+LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
+
+
+def _angle_diff(a, b):
+    """Absolute difference of two bearings (deg), in [0, 180]."""
+    return np.abs((np.asarray(a) - b + 180.0) % 360.0 - 180.0)
+
+
+def _ranges(winds, bad) -> list[list[float]]:
+    """Contiguous wind ranges [from, to] (deg) where ``bad`` holds, on a circular grid."""
+    winds, bad = list(winds), list(bad)
+    if not any(bad):
+        return []
+    if all(bad):
+        return [[0.0, 360.0]]
+    k = bad.index(False)  # start just after a good direction, so no range wraps the seam
+    order = list(range(k + 1, len(winds))) + list(range(k + 1))
+    out, cur = [], None
+    for i in order:
+        if bad[i]:
+            cur = [winds[i], winds[i]] if cur is None else [cur[0], winds[i]]
+        elif cur is not None:
+            out.append(cur)
+            cur = None
+    if cur is not None:
+        out.append(cur)
+    return [[float(a), float(b)] for a, b in out]
+
+
+def _ray(point, bearing_deg, length):
+    b = deg_to_rad(bearing_deg)
+    return LineString([point, (point[0] + length * math.sin(b), point[1] + length * math.cos(b))])
+
+
+def follow(cm, i: int, bearing: float):
+    """Where heading ``bearing`` leads from site i: (successor, exit distance, land distance).
+
+    successor is a site index, LAND (land within the hull margin before the cell's edge)
+    or OUT (the cell's edge is the area's edge)."""
+    m = cm.mission
+    p = cm.points[i]
+    minx, miny, maxx, maxy = m.area.bounds
+    ray = _ray(tuple(p), bearing, 2.0 * math.hypot(maxx - minx, maxy - miny))
+    inside = ray.intersection(cm.cells[i])
+    parts = [g for g in getattr(inside, "geoms", [inside]) if g.length > 0]
+    exit_d = min(
+        (
+            Point(p).distance(Point(g.coords[-1]))
+            for g in parts
+            if Point(g.coords[0]).distance(Point(p)) < 1e-6
+        ),
+        default=0.0,
+    )
+    land_d = math.inf
+    if not m.land.is_empty:
+        hit = ray.intersection(m.land.buffer(m.hull_margin_m))
+        if not hit.is_empty:
+            land_d = min(Point(p).distance(Point(c)) for c in shapely.get_coordinates(hit))
+    if land_d <= exit_d:
+        return LAND, exit_d, land_d
+    b = deg_to_rad(bearing)
+    beyond = (p[0] + (exit_d + 1.0) * math.sin(b), p[1] + (exit_d + 1.0) * math.cos(b))
+    if not m.area.covers(Point(beyond)):
+        return OUT, exit_d, land_d
+    d2 = ((cm.points - np.asarray(beyond)) ** 2).sum(axis=1)
+    return int(np.argmin(d2)), exit_d, land_d
+
+
+def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
+    """Geometry, sailability, obstacles and progress, per site."""
+    m = cm.mission
+    names = [s.name for s in m.sites]
+    fine = np.arange(0.0, 360.0, 1.0)
+    grid = np.arange(0.0, 360.0, wind_step_deg)
+    target_cell = int(np.argmin(((cm.points - np.asarray(m.target)) ** 2).sum(axis=1)))
+    start_cell = int(np.argmin(((cm.points - np.asarray(m.start)) ** 2).sum(axis=1)))
+    leads = [[follow(cm, i, h) for h in s.headings_deg] for i, s in enumerate(m.sites)]
+
+    def sailable(i, w):
+        return [bool(_angle_diff(h, w) > no_go_deg) for h in m.sites[i].headings_deg]
+
+    # successor of each cell for each wind on the grid: the first sailable heading's cell
+    succ = {}
+    for w in grid:
+        for i in range(len(names)):
+            ok = sailable(i, w)
+            k = ok.index(True) if True in ok else None
+            succ[(w, i)] = STUCK if k is None else leads[i][k][0]
+
+    def outcome(w, i):
+        seen = []
+        while True:
+            if i == target_cell:
+                return "reaches the target", seen + [i]
+            if i in seen:
+                return "cycle", seen + [i]
+            seen.append(i)
+            nxt = succ[(w, i)]
+            if not isinstance(nxt, int):
+                return nxt, seen
+            i = nxt
+
+    on_route = set()
+    for w in grid:
+        _, path = outcome(w, start_cell)
+        on_route.update(path)
+    on_route.add(start_cell)
+
+    sites = []
+    for i, s in enumerate(m.sites):
+        pt = Point(s.point)
+        in_water = m.area.covers(pt) and (m.land.is_empty or not m.land.covers(pt))
+        bad_wind = [not any(sailable(i, w)) for w in fine]
+        aground = [
+            {"heading_deg": h, "land_at_m": round(lead[2], 1), "cell_exit_at_m": round(lead[1], 1)}
+            for h, lead in zip(s.headings_deg, leads[i], strict=True)
+            if lead[0] == LAND
+        ]
+        fails = {}
+        for w in grid:
+            what, path = outcome(w, i)
+            if what != "reaches the target":
+                key = (
+                    what
+                    if what != "cycle"
+                    else "cycle through " + " -> ".join(names[j] for j in path)
+                )
+                fails.setdefault(key, []).append(float(w))
+        progress = [
+            {"reason": k, "winds_deg": _ranges(grid, [w in v for w in grid])}
+            for k, v in fails.items()
+        ]
+        checks = {
+            "geometry": in_water and len(s.headings_deg) >= 2,
+            "sailability": not any(bad_wind),
+            "obstacles": not aground,
+            "progress": not progress or i not in on_route,
+        }
+        sites.append(
+            {
+                "site": i,
+                "name": s.name,
+                "on_route": i in on_route,
+                "leads": [
+                    {
+                        "heading_deg": h,
+                        "to": names[lead[0]] if isinstance(lead[0], int) else lead[0],
+                    }
+                    for h, lead in zip(s.headings_deg, leads[i], strict=True)
+                ],
+                "unsailable_winds_deg": _ranges(fine, bad_wind),
+                "aground": aground,
+                "progress_failures": progress,
+                "checks": checks,
+                "verdict": "pass" if all(checks.values()) else "fail",
+            }
+        )
+    return {
+        "sites": sites,
+        "target_site": names[target_cell],
+        "start_site": names[start_cell],
+        "no_go_half_angle_deg": no_go_deg,
+    }
+
+
+def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.0, dt=0.1):
+    """Deterministic engine runs from the start for each wind direction and speed."""
+    import jax
+
+    from verify import engine as E
+    from verify.campaign import Campaign, _default_start_heading
+
+    m = cm.mission
+    winds = np.arange(0.0, 360.0, wind_step_deg)
+    w, a = (x.ravel() for x in np.meshgrid(winds, np.asarray(speeds, float)))
+    n = len(w)
+    zero, full = np.zeros(n), lambda v: np.full(n, float(v))  # noqa: E731
+    cols = {
+        "scenario_id": np.arange(n),
+        "wind_from_deg": w,
+        "wind_speed_mps": a,
+        "wind_shift_sigma_deg": zero,
+        "wind_shift_tau_s": full(600.0),
+        "wind_gust_sigma_mps": zero,
+        "wind_gust_tau_s": full(30.0),
+        "wave_p11": zero,
+        "gps_sigma_m": zero,
+        "gps_dropout_rate_hz": zero,
+        "gps_outage_mean_s": full(10.0),
+        "compass_sigma_deg": zero,
+        "compass_bias_deg": zero,
+        "compass_dropout_rate_hz": zero,
+        "compass_outage_mean_s": full(10.0),
+        "start_offset_m": zero,
+        "start_heading_deg": full(_default_start_heading(m)),
+        "start_x_m": full(m.start[0]),
+        "start_y_m": full(m.start[1]),
+    }
+    campaign = Campaign("audit", m.path, m, n, 0, horizon_s, dt, n, 10.0, {}, m.sha256)
+    lanes = E.lanes(n)
+    ctx = E.make_context(cm, dt, campaign.horizon_steps)
+    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(n), lanes, cols=cols)
+    carry = E.init_carry(start, params, ctx, padding)
+    segment = E.make_segment(campaign.block_steps)
+    carry, _ = E.run_to_end(
+        segment, carry, keys, params, ctx, campaign.horizon_steps, campaign.block_steps, n
+    )
+    rec = jax.tree.map(lambda x: np.asarray(x)[:n], carry.rec)
+    end = jax.tree.map(lambda x: np.asarray(x)[:n], carry.sim.boat)
+    names = [s.name for s in m.sites]
+    d2 = (end.x[:, None] - cm.points[None, :, 0]) ** 2 + (
+        end.y[:, None] - cm.points[None, :, 1]
+    ) ** 2
+    runs = [
+        {
+            "wind_from_deg": float(w[k]),
+            "wind_speed_mps": float(a[k]),
+            "outcome": E.OUTCOMES.get(int(rec.outcome[k]), "running"),
+            "end_time_s": float(rec.end_step[k] * dt),
+            "end_site": names[int(np.argmin(d2[k]))],
+        }
+        for k in range(n)
+    ]
+    return runs
+
+
+def audit(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.0, sweep=True):
+    """All checks; returns the audit as a JSON-ready dict with an overall verdict."""
+    from model.polar import no_go_angle
+
+    c = cm.mission.controller
+    nogo = rad_to_deg(no_go_angle(1.0, cm.mission.boat, c.rudder_max, c.sheet_min, c.sheet_max))
+    result = static_checks(cm, nogo, wind_step_deg)
+    m = cm.mission
+    result["mission"] = {"name": m.name, "sha256": m.sha256}
+    if sweep:
+        runs = wind_sweep(cm, wind_step_deg, speeds, horizon_s)
+        result["sweep"] = runs
+        arrived = [r for r in runs if r["outcome"] == "reached"]
+        result["sweep_summary"] = {
+            "runs": len(runs),
+            "reached": len(arrived),
+            "failed_winds_deg": sorted(
+                {r["wind_from_deg"] for r in runs if r["outcome"] != "reached"}
+            ),
+        }
+    site_ok = all(s["verdict"] == "pass" for s in result["sites"])
+    sweep_ok = not sweep or result["sweep_summary"]["reached"] == len(result["sweep"])
+    result["verdict"] = "pass" if site_ok and sweep_ok else "fail"
+    return result
