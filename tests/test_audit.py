@@ -2,22 +2,13 @@
 
 import json
 
-import pytest
 from campaign_files import OPEN_WATER_MISSION
-
-from verify.cli import main
+from clirun import run_cli
 
 SHORE = {
     "type": "Polygon",
     "coordinates": [[[0, 2600], [4000, 2600], [4000, 3000], [0, 3000], [0, 2600]]],
 }
-
-
-def run_cli(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 def mission(folder, sites, land=True, start=(500, 1300), target=(3500, 1300)):

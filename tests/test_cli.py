@@ -4,16 +4,9 @@ import subprocess
 import sys
 
 import pytest
+from clirun import run_cli as run
 
 from verify import __version__
-from verify.cli import main
-
-
-def run(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(args)
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 def test_version_does_not_load_jax():

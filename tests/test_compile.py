@@ -9,8 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import shapely
+from clirun import run_cli as run
 from pyproj import Geod
-from test_missions import ROOT, TINY, run
+from test_missions import ROOT, TINY
 
 from model.angles import bearing_to_math
 from model.controller import nearest_site

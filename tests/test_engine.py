@@ -12,22 +12,15 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from campaign_files import purpose_built, tiny_campaign
+from clirun import run_cli
 
 from verify import engine as E
 from verify.campaign import load_campaign
-from verify.cli import main
 from verify.mission import compile_mission
 from verify.results import read_manifest, read_scenarios
 from verify.runner import replay_scenario, run_campaign
 
 SHORT = [("horizon_s = 900.0", "horizon_s = 600.0")]
-
-
-def run_cli(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 def _table(folder):

@@ -4,9 +4,9 @@ import json
 
 import pytest
 from campaign_files import purpose_built, tiny_campaign
+from clirun import run_cli
 
 from verify.campaign import load_campaign
-from verify.cli import main
 from verify.results import read_manifest, write_manifest
 from verify.runner import run_campaign
 
@@ -16,13 +16,6 @@ SHORE = json.dumps(
         "coordinates": [[[0, 2500], [4000, 2500], [4000, 3000], [0, 3000], [0, 2500]]],
     }
 )
-
-
-def run_cli(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 def _second_site(folder, name, point, headings):

@@ -5,8 +5,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-
-from verify.cli import main
+from clirun import run_cli as run
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [
@@ -15,13 +14,6 @@ SHIPPED = [
     ROOT / "campaigns" / "tiny" / "mission.toml",
 ]
 TINY = ROOT / "campaigns" / "tiny"
-
-
-def run(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.parent.name)

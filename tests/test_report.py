@@ -7,6 +7,7 @@ import subprocess
 import pandas as pd
 import pytest
 from campaign_files import purpose_built, tiny_campaign
+from clirun import run_cli
 
 from verify.campaign import load_campaign
 from verify.cli import main
@@ -25,13 +26,6 @@ name = "straight at the shore"
 point = [2500.0, 1000.0]
 headings_deg = [0.0, 30.0]
 """
-
-
-def run_cli(args, capsys):
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
 
 
 def test_a_heading_straight_at_the_shore_makes_exactly_that_site_unsafe(tmp_path, capsys):
