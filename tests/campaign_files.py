@@ -108,3 +108,14 @@ def purpose_built(
         CAMPAIGN.format(name=name, n=n, horizon=horizon, wind_from=wind_from)
     )
     return folder / "campaign.toml"
+
+
+def unfinished_copy(folder: Path, dest: Path) -> Path:
+    """A copy of a finished results folder whose manifest says it is still running."""
+    from verify.results import read_manifest, write_manifest
+
+    shutil.copytree(folder, dest)
+    m = read_manifest(dest)
+    m["status"] = "running"
+    write_manifest(dest, m)
+    return dest

@@ -3,11 +3,10 @@
 import json
 
 import pytest
-from campaign_files import purpose_built, tiny_campaign
+from campaign_files import purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
 from verify.campaign import load_campaign
-from verify.results import read_manifest, write_manifest
 from verify.runner import run_campaign
 
 SHORE = json.dumps(
@@ -119,13 +118,7 @@ def test_thresholds_from_the_gate_table_and_the_command_line(tmp_path, capsys):
 
 
 def test_gate_refuses_an_unfinished_campaign(sound, tmp_path, capsys):
-    import shutil
-
-    copy = tmp_path / "copy"
-    shutil.copytree(sound, copy)
-    m = read_manifest(copy)
-    m["status"] = "running"
-    write_manifest(copy, m)
+    copy = unfinished_copy(sound, tmp_path / "copy")
     code, _, err = run_cli(["gate", copy], capsys)
     assert code == 2 and "not finished" in err
     code, _, err = run_cli(["gate", sound, "--baseline", tmp_path / "nothing"], capsys)

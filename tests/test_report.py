@@ -6,12 +6,12 @@ import subprocess
 
 import pandas as pd
 import pytest
-from campaign_files import purpose_built, tiny_campaign
+from campaign_files import purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
 from verify.campaign import load_campaign
 from verify.cli import main
-from verify.results import read_manifest, write_manifest
+from verify.results import read_manifest
 from verify.runner import run_campaign
 
 SHORE = json.dumps(
@@ -120,10 +120,6 @@ def test_page_renders_in_headless_chromium_with_every_image(reported, tmp_path):
 
 
 def test_report_refuses_an_unfinished_campaign(reported, tmp_path, capsys):
-    copy = tmp_path / "copy"
-    shutil.copytree(reported, copy)
-    m = read_manifest(copy)
-    m["status"] = "running"
-    write_manifest(copy, m)
+    copy = unfinished_copy(reported, tmp_path / "copy")
     code, _, err = run_cli(["report", copy], capsys)
     assert code == 2 and "not finished" in err and len(err.strip().splitlines()) == 1
