@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -22,7 +23,7 @@ def tiny_campaign(folder: Path, edits=(), mission_edits=()) -> Path:
     return folder / "campaign.toml"
 
 
-OPEN_WATER_MISSION = """
+MISSION = """
 [mission]
 name = "{name}"
 frame = "local"
@@ -42,15 +43,23 @@ heading_deg = {start_heading}
 [target]
 point = [{target}]
 radius_m = {radius}
-
-[[sites]]
-name = "only"
-point = [{start}]
-headings_deg = [{headings}]
-
+{sites}
 [boat]
 {boat}
 """
+
+SITE = """
+[[sites]]
+name = "{name}"
+point = [{x}, {y}]
+headings_deg = [{headings}]
+"""
+
+# A shore along the north of a 4 km x 3 km area, from y = 2500 m.
+NORTH_SHORE = {
+    "type": "Polygon",
+    "coordinates": [[[0, 2500], [4000, 2500], [4000, 3000], [0, 3000], [0, 2500]]],
+}
 
 CAMPAIGN = """
 [campaign]
@@ -69,6 +78,46 @@ speed_mps = 0.3
 """
 
 
+def write_mission(
+    folder: Path,
+    name,
+    *,
+    start,
+    target,
+    sites,
+    start_heading,
+    area="0.0, 0.0, 3000.0, 3000.0",
+    radius=80.0,
+    land=None,
+    boat="",
+) -> Path:
+    """A local mission; ``sites`` are (name, (x, y), headings), ``land`` a GeoJSON dict."""
+    folder.mkdir(parents=True, exist_ok=True)
+    land_line = ""
+    if land is not None:
+        (folder / "land.geojson").write_text(json.dumps(land))
+        land_line = 'land = "land.geojson"'
+    blocks = "".join(
+        SITE.format(name=n, x=p[0], y=p[1], headings=", ".join(f"{float(h):.1f}" for h in hs))
+        for n, p, hs in sites
+    )
+    path = folder / "mission.toml"
+    path.write_text(
+        MISSION.format(
+            name=name,
+            land=land_line,
+            area=area,
+            start=f"{start[0]}, {start[1]}",
+            start_heading=float(start_heading),
+            target=f"{target[0]}, {target[1]}",
+            radius=radius,
+            sites=blocks,
+            boat=boat,
+        )
+    )
+    return path
+
+
 def purpose_built(
     folder: Path,
     name,
@@ -78,31 +127,21 @@ def purpose_built(
     headings,
     wind_from,
     horizon=600.0,
-    area="0.0, 0.0, 3000.0, 3000.0",
-    radius=80.0,
-    land=None,
-    boat="",
     n=8,
+    site_name="only",
+    extra_sites=(),
+    **mission,
 ):
-    """A one-site mission and a campaign with a fixed wind: one outcome by construction."""
-    folder.mkdir(parents=True, exist_ok=True)
-    land_line = ""
-    if land is not None:
-        (folder / "land.geojson").write_text(land)
-        land_line = 'land = "land.geojson"'
-    h = ", ".join(f"{v:.1f}" for v in headings)
-    (folder / "mission.toml").write_text(
-        OPEN_WATER_MISSION.format(
-            name=name,
-            land=land_line,
-            area=area,
-            start=f"{start[0]}, {start[1]}",
-            start_heading=headings[0],
-            target=f"{target[0]}, {target[1]}",
-            radius=radius,
-            headings=h,
-            boat=boat,
-        )
+    """A mission whose first site sits at the start, and a campaign with a fixed wind:
+    one outcome by construction. ``extra_sites`` are more (name, (x, y), headings)."""
+    write_mission(
+        folder,
+        name,
+        start=start,
+        target=target,
+        start_heading=headings[0],
+        sites=[(site_name, start, headings), *extra_sites],
+        **mission,
     )
     (folder / "campaign.toml").write_text(
         CAMPAIGN.format(name=name, n=n, horizon=horizon, wind_from=wind_from)

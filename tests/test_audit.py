@@ -2,7 +2,7 @@
 
 import json
 
-from campaign_files import OPEN_WATER_MISSION
+from campaign_files import write_mission
 from clirun import run_cli
 
 SHORE = {
@@ -13,28 +13,17 @@ SHORE = {
 
 def mission(folder, sites, land=True, start=(500, 1300), target=(3500, 1300)):
     """A local mission: 4 km x 3 km, a shore along the north, the given sites."""
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "land.geojson").write_text(json.dumps(SHORE))
-    text = OPEN_WATER_MISSION.format(
-        name="audit test",
-        land='land = "land.geojson"' if land else "",
-        area="0.0, 0.0, 4000.0, 3000.0",
-        start=f"{start[0]}, {start[1]}",
+    return write_mission(
+        folder,
+        "audit test",
+        start=start,
+        target=target,
+        sites=sites,
         start_heading=90.0,
-        target=f"{target[0]}, {target[1]}",
+        area="0.0, 0.0, 4000.0, 3000.0",
         radius=150.0,
-        headings="90.0, 150.0",
-        boat="",
+        land=SHORE if land else None,
     )
-    head = text.split("[[sites]]")[0]
-    for name, p, hs in sites:
-        head += (
-            f'[[sites]]\nname = "{name}"\npoint = [{p[0]}, {p[1]}]\n'
-            f"headings_deg = [{', '.join(str(float(h)) for h in hs)}]\n\n"
-        )
-    path = folder / "mission.toml"
-    path.write_text(head)
-    return path
 
 
 # Three cells in a row from west to east; each sends the boat east or, when the wind

@@ -1,6 +1,5 @@
 """The campaign engine: reproducibility, resume, replay, outcomes, the results folder."""
 
-import json
 import os
 import signal
 import subprocess
@@ -196,12 +195,10 @@ def test_a_second_chunk_does_not_recompile(tmp_path):
     assert segment._cache_size() == 1
 
 
-CLIFF = json.dumps(
-    {
-        "type": "Polygon",
-        "coordinates": [[[0, 2000], [3000, 2000], [3000, 3000], [0, 3000], [0, 2000]]],
-    }
-)
+CLIFF = {
+    "type": "Polygon",
+    "coordinates": [[[0, 2000], [3000, 2000], [3000, 3000], [0, 3000], [0, 2000]]],
+}
 
 
 @pytest.mark.parametrize(

@@ -3,27 +3,11 @@
 import json
 
 import pytest
-from campaign_files import purpose_built, tiny_campaign, unfinished_copy
+from campaign_files import NORTH_SHORE, purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
 from verify.campaign import load_campaign
 from verify.runner import run_campaign
-
-SHORE = json.dumps(
-    {
-        "type": "Polygon",
-        "coordinates": [[[0, 2500], [4000, 2500], [4000, 3000], [0, 3000], [0, 2500]]],
-    }
-)
-
-
-def _second_site(folder, name, point, headings):
-    m = folder / "mission.toml"
-    extra = (
-        f'[[sites]]\nname = "{name}"\npoint = [{point[0]}, {point[1]}]\n'
-        f"headings_deg = [{headings[0]}, {headings[1]}]\n\n[boat]"
-    )
-    m.write_text(m.read_text().replace("[boat]", extra))
 
 
 def _sound(folder, n=400):
@@ -71,10 +55,10 @@ SEEDED = {
         target=(3800, 1000),
         headings=(90, 60),
         wind_from=270,
-        land=SHORE,
+        land=NORTH_SHORE,
         horizon=1800.0,
         area="0.0, 0.0, 4000.0, 3000.0",
-        second=("at the shore", (2500, 1000), (0, 30)),
+        extra_sites=[("at the shore", (2500, 1000), (0, 30))],
     ),
     # two sites that send the boat back and forth
     "back and forth": dict(
@@ -83,19 +67,14 @@ SEEDED = {
         headings=(90, 100),
         wind_from=0,
         horizon=1800.0,
-        second=("back", (1500, 1000), (270, 260)),
+        extra_sites=[("back", (1500, 1000), (270, 260))],
     ),
 }
 
 
 @pytest.mark.parametrize("defect", list(SEEDED))
 def test_seeded_defects_fail_the_gate(defect, sound, tmp_path, capsys):
-    kw = dict(SEEDED[defect])
-    second = kw.pop("second", None)
-    c = purpose_built(tmp_path, defect, n=64, **kw)
-    if second is not None:
-        _second_site(tmp_path, *second)
-    out = _run(c, tmp_path / "out")
+    out = _run(purpose_built(tmp_path, defect, n=64, **SEEDED[defect]), tmp_path / "out")
     code, text, err = run_cli(["gate", out, "--baseline", sound], capsys)
     assert code == 1, text + err
     assert "FAIL success" in text and "FAIL no regression" in text

@@ -6,26 +6,13 @@ import subprocess
 
 import pandas as pd
 import pytest
-from campaign_files import purpose_built, tiny_campaign, unfinished_copy
+from campaign_files import NORTH_SHORE, purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
 from verify.campaign import load_campaign
 from verify.cli import main
 from verify.results import read_manifest
 from verify.runner import run_campaign
-
-SHORE = json.dumps(
-    {
-        "type": "Polygon",
-        "coordinates": [[[0, 2500], [4000, 2500], [4000, 3000], [0, 3000], [0, 2500]]],
-    }
-)
-TWO_SITES = """
-[[sites]]
-name = "straight at the shore"
-point = [2500.0, 1000.0]
-headings_deg = [0.0, 30.0]
-"""
 
 
 def test_a_heading_straight_at_the_shore_makes_exactly_that_site_unsafe(tmp_path, capsys):
@@ -36,18 +23,13 @@ def test_a_heading_straight_at_the_shore_makes_exactly_that_site_unsafe(tmp_path
         target=(3800, 1000),
         headings=(90, 60),
         wind_from=270,
-        land=SHORE,
+        land=NORTH_SHORE,
         n=64,
         horizon=1800.0,
         area="0.0, 0.0, 4000.0, 3000.0",
+        site_name="open water",
+        extra_sites=[("straight at the shore", (2500.0, 1000.0), (0.0, 30.0))],
     )
-    m = tmp_path / "mission.toml"
-    text = (
-        m.read_text()
-        .replace('name = "only"', 'name = "open water"')
-        .replace("[boat]", TWO_SITES + "\n[boat]")
-    )
-    m.write_text(text)
     run_campaign(load_campaign(c), tmp_path / "out", quiet=True)
     code, out, err = run_cli(["report", tmp_path / "out"], capsys)
     assert code == 0, err
