@@ -29,6 +29,7 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from model.angles import deg_to_rad, rad_to_deg
+from verify.mission import nearest_site
 
 LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
 
@@ -94,8 +95,7 @@ def follow(cm, i: int, bearing: float):
     beyond = (p[0] + (exit_d + 1.0) * math.sin(b), p[1] + (exit_d + 1.0) * math.cos(b))
     if not m.area.covers(Point(beyond)):
         return OUT, exit_d, land_d
-    d2 = ((cm.points - np.asarray(beyond)) ** 2).sum(axis=1)
-    return int(np.argmin(d2)), exit_d, land_d
+    return int(nearest_site(cm.points, *beyond)), exit_d, land_d
 
 
 def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
@@ -104,8 +104,8 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
     names = [s.name for s in m.sites]
     fine = np.arange(0.0, 360.0, 1.0)
     grid = np.arange(0.0, 360.0, wind_step_deg)
-    target_cell = int(np.argmin(((cm.points - np.asarray(m.target)) ** 2).sum(axis=1)))
-    start_cell = int(np.argmin(((cm.points - np.asarray(m.start)) ** 2).sum(axis=1)))
+    target_cell = int(nearest_site(cm.points, *m.target))
+    start_cell = int(nearest_site(cm.points, *m.start))
     leads = [[follow(cm, i, h) for h in s.headings_deg] for i, s in enumerate(m.sites)]
 
     def sailable(i, w):
@@ -240,16 +240,14 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.
     rec = jax.tree.map(lambda x: np.asarray(x)[:n], carry.rec)
     end = jax.tree.map(lambda x: np.asarray(x)[:n], carry.sim.boat)
     names = [s.name for s in m.sites]
-    d2 = (end.x[:, None] - cm.points[None, :, 0]) ** 2 + (
-        end.y[:, None] - cm.points[None, :, 1]
-    ) ** 2
+    end_site = nearest_site(cm.points, end.x, end.y)
     runs = [
         {
             "wind_from_deg": float(w[k]),
             "wind_speed_mps": float(a[k]),
             "outcome": E.OUTCOMES.get(int(rec.outcome[k]), "running"),
             "end_time_s": float(rec.end_step[k] * dt),
-            "end_site": names[int(np.argmin(d2[k]))],
+            "end_site": names[int(end_site[k])],
         }
         for k in range(n)
     ]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_psi
-from verify.mission import CONTROLLER_KEYS, Mission, load_mission
+from verify.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
 from verify.tomlread import Table, load_toml
 
 # Named random streams of a scenario (fold_in indices under the scenario's key).
@@ -238,8 +238,8 @@ def _default_start_heading(m: Mission) -> float:
     """The mission's start heading, else the first heading of the start's site."""
     if m.start_heading_deg is not None:
         return m.start_heading_deg
-    d = [math.dist(m.start, s.point) for s in m.sites]
-    return m.sites[int(np.argmin(d))].headings_deg[0]
+    site = nearest_site([s.point for s in m.sites], *m.start)
+    return m.sites[int(site)].headings_deg[0]
 
 
 # --- sampling ---------------------------------------------------------------------------

@@ -297,6 +297,15 @@ def _controller(t: Table) -> ControllerParams:
 # --- compile ----------------------------------------------------------------------------
 
 
+def nearest_site(points, x, y):
+    """Index of the reference point nearest (x, y) (m), for scalars or arrays: the cell a
+    position lies in, by the controller's rule (`model.controller.nearest_site`)."""
+    points = np.asarray(points, dtype=np.float64)
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    d2 = (x[..., None] - points[:, 0]) ** 2 + (y[..., None] - points[:, 1]) ** 2
+    return np.argmin(d2, axis=-1)
+
+
 def voronoi_cells(points: np.ndarray, area: Polygon) -> list:
     """The Voronoi cell of each point, clipped to the area (same order as the points)."""
     if len(points) == 1:

@@ -84,6 +84,7 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
     steps = campaign.block_steps
     segment = E.make_segment(steps)
     shard, replicate = _shardings(devices)
+    ctx_d = jax.device_put(ctx, replicate)  # shared by every chunk
 
     timings = dict(previous.get("timings", {})) if previous else {}
     timings.setdefault("engine_s", 0.0)
@@ -110,7 +111,6 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
             keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, n_lanes)
             carry = E.init_carry(start, params, ctx, padding)
             carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
-            ctx_d = jax.device_put(ctx, replicate)
             t0 = time.perf_counter()
             if compiled is None:
                 compiled = segment.lower(carry, keys, params, ctx_d, 0).compile()
@@ -179,6 +179,7 @@ def _mission_info(cm) -> dict:
 def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     from model.angles import math_to_bearing
     from verify.engine import OUTCOMES
+    from verify.mission import nearest_site
 
     dt = campaign.dt_s
     data = dict(cols)
@@ -190,14 +191,12 @@ def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     data["min_clearance_m"] = rec.min_clearance.astype(np.float64)
     data["min_clearance_x_m"] = rec.min_x.astype(np.float64)
     data["min_clearance_y_m"] = rec.min_y.astype(np.float64)
-    points = cm.points
-    d2 = (end.x[:, None] - points[None, :, 0]) ** 2 + (end.y[:, None] - points[None, :, 1]) ** 2
-    data["end_site"] = np.argmin(d2, axis=1).astype(np.int32)
+    data["end_site"] = nearest_site(cm.points, end.x, end.y).astype(np.int32)
     data["site_changes"] = rec.site_changes.astype(np.int32)
     data["heading_switches"] = rec.heading_switches.astype(np.int32)
     data["sail_sweeps"] = rec.sail_sweeps.astype(np.int32)
     data["distance_m"] = rec.distance.astype(np.float64)
-    for i in range(points.shape[0]):
+    for i in range(cm.points.shape[0]):
         data[f"time_in_site_{i}_s"] = rec.time_in_site[:, i].astype(np.float64)
     return pa.table(data)
 
