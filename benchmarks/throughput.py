@@ -53,10 +53,10 @@ def engine(n: int, chunk: int, sim_seconds: float):
     import jax
     import numpy as np
 
-    from verify import engine as E
-    from verify.campaign import load_campaign
-    from verify.mission import compile_mission
-    from verify.runner import _shardings
+    from verify.engine import simulate as E
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import _shardings
+    from verify.missions.mission import compile_mission
 
     campaign = load_campaign(CAMPAIGN, scenarios=n, chunk_size=chunk)
     cm = compile_mission(campaign.mission)

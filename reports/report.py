@@ -231,7 +231,7 @@ TEMPLATE = Path(__file__).with_name("report.html.j2")  # the page, a Jinja2 temp
 
 
 def build(folder) -> Path:
-    """Write the report of ``folder`` (after `verify.stats.analyze`); returns index.html."""
+    """Write the report of ``folder`` (after `verify.analysis.stats.analyze`); returns the page."""
     import jinja2
 
     folder = Path(folder)

@@ -151,7 +151,7 @@ def purpose_built(
 
 def unfinished_copy(folder: Path, dest: Path) -> Path:
     """A copy of a finished results folder whose manifest says it is still running."""
-    from verify.results import read_manifest, write_manifest
+    from verify.engine.results import read_manifest, write_manifest
 
     shutil.copytree(folder, dest)
     m = read_manifest(dest)

@@ -16,9 +16,9 @@ from test_missions import ROOT, TINY
 from model.angles import bearing_to_math
 from model.controller import nearest_site
 from verify.errors import InputError
-from verify.geography import Projection, extract_land
-from verify.mission import compile_mission, load_mission
-from verify.raster import bilinear
+from verify.missions.geography import Projection, extract_land
+from verify.missions.mission import compile_mission, load_mission
+from verify.missions.raster import bilinear
 
 BREST = ROOT / "campaigns" / "brest_gulf" / "mission.toml"
 
@@ -128,7 +128,7 @@ def test_extract_land_reads_and_clips_gshhg(tmp_path):
 
 def test_map_extract_command(tmp_path, capsys, monkeypatch):
     _fake_gshhg(tmp_path)
-    monkeypatch.setattr("verify.geography.gshhg_dir", lambda: tmp_path)
+    monkeypatch.setattr("verify.missions.geography.gshhg_dir", lambda: tmp_path)
     out = tmp_path / "land.geojson"
     code, text, err = run(["map", "extract", "--bbox=1,-1,3,1.5", "--out", out], capsys)
     assert code == 0, err

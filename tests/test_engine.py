@@ -13,11 +13,11 @@ import pytest
 from campaign_files import purpose_built, tiny_campaign
 from clirun import run_cli
 
-from verify import engine as E
-from verify.campaign import load_campaign
-from verify.mission import compile_mission
-from verify.results import read_manifest, read_scenarios
-from verify.runner import replay_scenario, run_campaign
+from verify.engine import simulate as E
+from verify.engine.campaign import load_campaign
+from verify.engine.results import read_manifest, read_scenarios
+from verify.engine.runner import replay_scenario, run_campaign
+from verify.missions.mission import compile_mission
 
 SHORT = [("horizon_s = 900.0", "horizon_s = 600.0")]
 

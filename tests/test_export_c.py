@@ -19,7 +19,7 @@ from model.controller import controller_init, controller_step, make_lookup
 from model.sensors import Readings
 from model.step import cast_floats
 from verify.export_c import export_c
-from verify.mission import compile_mission, load_mission
+from verify.missions.mission import compile_mission, load_mission
 
 GCC = shutil.which("gcc")
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed")

@@ -6,8 +6,8 @@ import pytest
 from campaign_files import NORTH_SHORE, purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
-from verify.campaign import load_campaign
-from verify.runner import run_campaign
+from verify.engine.campaign import load_campaign
+from verify.engine.runner import run_campaign
 
 
 def _sound(folder, n=400):

@@ -187,7 +187,7 @@ def test_self_intersecting_land_is_repaired_with_a_warning(tmp_path, capsys):
 
 
 def test_brest_gulf_sites_have_headings_more_than_60_degrees_apart():
-    from verify.mission import load_mission
+    from verify.missions.mission import load_mission
 
     m = load_mission(SHIPPED[0])
     assert len(m.sites) == 6

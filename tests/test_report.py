@@ -9,10 +9,10 @@ import pytest
 from campaign_files import NORTH_SHORE, purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
-from verify.campaign import load_campaign
 from verify.cli import main
-from verify.results import read_manifest
-from verify.runner import run_campaign
+from verify.engine.campaign import load_campaign
+from verify.engine.results import read_manifest
+from verify.engine.runner import run_campaign
 
 
 def test_a_heading_straight_at_the_shore_makes_exactly_that_site_unsafe(tmp_path, capsys):

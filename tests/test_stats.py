@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy.stats import binom
 
-from verify.stats import attribute, clopper_pearson, rate_table, sectors, site_table
+from verify.analysis.stats import attribute, clopper_pearson, rate_table, sectors, site_table
 
 
 @pytest.mark.parametrize("k, n", [(0, 299), (1, 299), (5, 20), (20, 20), (37, 1000)])

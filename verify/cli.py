@@ -105,7 +105,7 @@ MISSION_ARG = click.argument("mission_file", metavar="MISSION", type=click.Path(
 
 
 def _compiled(mission_file: Path):
-    from verify.mission import compile_mission, load_mission
+    from verify.missions.mission import compile_mission, load_mission
 
     return compile_mission(load_mission(mission_file))
 
@@ -114,7 +114,7 @@ def _compiled(mission_file: Path):
 @MISSION_ARG
 def mission_check(mission_file: Path):
     """Validate a mission and print a short static summary."""
-    from verify.mission_summary import summary_lines
+    from verify.missions.mission_summary import summary_lines
 
     cm = _compiled(mission_file)
     for line in summary_lines(cm):
@@ -136,7 +136,7 @@ def mission_show(mission_file: Path, out: Path):
     import tempfile
 
     from reports.figures import mission_map
-    from verify.mission import write_geometry
+    from verify.missions.mission import write_geometry
 
     cm = _compiled(mission_file)
     with tempfile.TemporaryDirectory() as tmp:
@@ -165,8 +165,8 @@ def audit_command(mission_file, out, wind_step, no_sweep):
     """Check a mission's heading assignment before deployment (exit 1 if anything fails)."""
     import json
 
+    from verify.analysis.audit import audit
     from verify.atomic import atomic_path
-    from verify.audit import audit
 
     if not no_sweep:
         _use_all_cores()
@@ -217,7 +217,7 @@ def audit_command(mission_file, out, wind_step, no_sweep):
         import tempfile
 
         from reports.figures import mission_map, wind_rose
-        from verify.mission import write_geometry
+        from verify.missions.mission import write_geometry
 
         failing = [s["name"] for s in result["sites"] if s["verdict"] == "fail"]
         with tempfile.TemporaryDirectory() as tmp:
@@ -270,7 +270,7 @@ def gate_command(
     allow_unsafe_sites,
 ):
     """Pass (exit 0) or fail (exit 1) a finished campaign, alone or against a baseline."""
-    from verify.gate import gate
+    from verify.analysis.gate import gate
 
     result = gate(
         folder,
@@ -323,7 +323,7 @@ def map_group():
 def map_extract(bbox: str, out: Path):
     """Write the land polygons inside a box from the GSHHG full-resolution shorelines."""
     from verify.atomic import atomic_path
-    from verify.geography import extract_land, parse_bbox, write_geojson
+    from verify.missions.geography import extract_land, parse_bbox, write_geojson
 
     box = parse_bbox(bbox)
     land = extract_land(box)
@@ -347,9 +347,9 @@ def map_extract(bbox: str, out: Path):
 def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
     """Run a Monte Carlo campaign into a results folder (Parquet + manifest)."""
     _use_all_cores()
-    from verify.campaign import load_campaign
-    from verify.runner import run_campaign
-    from verify.summary import outcome_lines
+    from verify.analysis.summary import outcome_lines
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import run_campaign
 
     campaign = load_campaign(campaign_file, scenarios, seed, chunk_size)
     manifest = run_campaign(
@@ -374,7 +374,7 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
 def report(folder, threshold, sector_deg):
     """Statistics, figures and an HTML report of a finished results folder."""
     from reports.report import build
-    from verify.stats import analyze
+    from verify.analysis.stats import analyze
 
     overrides = {
         k: v for k, v in (("threshold", threshold), ("sector_deg", sector_deg)) if v is not None
@@ -410,7 +410,7 @@ def replay(folder, scenario, out, plot):
     """Re-simulate one scenario of a campaign alone, at full rate."""
     plot = _figure_path(plot, "--plot")
     from verify.atomic import atomic_path
-    from verify.runner import replay_scenario
+    from verify.engine.runner import replay_scenario
 
     row, replayed, trace, campaign, cm = replay_scenario(folder, scenario)
     click.echo(

@@ -27,7 +27,7 @@ import numpy as np
 from model.controller import Lookup, make_lookup
 from model.sensors import SensorNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
-from verify.raster import Raster, bilinear, stack
+from verify.missions.raster import Raster, bilinear, stack
 
 RUNNING, REACHED, COLLISION, ESCAPED, NUMERICAL, TIMEOUT, PADDING = range(7)
 OUTCOMES = {
@@ -253,7 +253,7 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None)
     ``cols`` gives the scenarios' columns directly (the audit's wind sweep); by default
     they are sampled from the campaign's distributions.
     """
-    from verify.campaign import sample_columns, scenario_keys, scenario_params
+    from verify.engine.campaign import sample_columns, scenario_keys, scenario_params
 
     ids = np.asarray(ids, dtype=np.int64)
     pad = n_lanes - len(ids)

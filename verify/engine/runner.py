@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from verify import results as R
+from verify.engine import results as R
 from verify.errors import COMMAND_LINE, InputError
 
 
@@ -59,8 +59,8 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
     """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest."""
     import jax
 
-    from verify import engine as E
-    from verify.mission import compile_mission, write_geometry
+    from verify.engine import simulate as E
+    from verify.missions.mission import compile_mission, write_geometry
 
     out = Path(out)
     done, previous = _check_folder(out, campaign, resume, force)
@@ -178,8 +178,8 @@ def _mission_info(cm) -> dict:
 
 def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     from model.angles import math_to_bearing
-    from verify.engine import OUTCOMES
-    from verify.mission import nearest_site
+    from verify.engine.simulate import OUTCOMES
+    from verify.missions.mission import nearest_site
 
     dt = campaign.dt_s
     data = dict(cols)
@@ -297,9 +297,9 @@ def replay_scenario(folder, scenario_id: int):
     import jax
     import pandas as pd
 
-    from verify import engine as E
-    from verify.campaign import load_campaign
-    from verify.mission import compile_mission
+    from verify.engine import simulate as E
+    from verify.engine.campaign import load_campaign
+    from verify.missions.mission import compile_mission
 
     folder = Path(folder)
     manifest = R.read_manifest(folder)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from verify.mission import CompiledMission
+from verify.missions.mission import CompiledMission
 
 
 def _fmt_point(m, p):
@@ -44,6 +44,6 @@ def _given(m, p):
     """A local point back in the file's coordinates, for display."""
     if m.frame != "lonlat":
         return p
-    from verify.geography import Projection
+    from verify.missions.geography import Projection
 
     return Projection(*m.origin).to_geo(*p)

@@ -26,9 +26,9 @@ from model.angles import bearing_to_math, deg_to_rad, rad_to_deg
 from model.boat import BoatParams
 from model.controller import ControllerParams
 from verify.errors import InputError
-from verify.geography import Projection, read_land
-from verify.raster import Raster, build_raster
-from verify.tomlread import Table, load_toml
+from verify.missions.geography import Projection, read_land
+from verify.missions.raster import Raster, build_raster
+from verify.missions.tomlread import Table, load_toml
 
 FRAMES = ("local", "lonlat")
 DEFAULT_RESOLUTION_M = 25.0

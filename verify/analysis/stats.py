@@ -182,8 +182,8 @@ def analyze(folder, overrides=None) -> dict:
     from pathlib import Path
 
     from verify.atomic import atomic_path
+    from verify.engine.results import read_manifest, read_scenarios, read_tracks
     from verify.errors import InputError
-    from verify.results import read_manifest, read_scenarios, read_tracks
 
     folder = Path(folder)
     manifest = read_manifest(folder)

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_psi
-from verify.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
-from verify.tomlread import Table, load_toml
+from verify.missions.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
+from verify.missions.tomlread import Table, load_toml
 
 # Named random streams of a scenario (fold_in indices under the scenario's key).
 STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5}
@@ -93,7 +93,7 @@ class Campaign:
     dists: dict  # column -> Dist, every varied quantity
     sha256: str  # of the campaign file and of the mission's files
     report: dict = None  # [report] thresholds: threshold, confidence, sector_deg, last_stretch_s
-    gate: dict = None  # [gate] thresholds (see verify.gate)
+    gate: dict = None  # [gate] thresholds (see verify.analysis.gate)
 
     @property
     def horizon_steps(self) -> int:

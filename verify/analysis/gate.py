@@ -46,9 +46,9 @@ def gate(folder, baseline=None, overrides=None) -> dict:
     folder's summary.json and summary.md."""
     import json
 
+    from verify.analysis.stats import analyze, summary_markdown
     from verify.atomic import atomic_path
-    from verify.results import read_manifest, read_scenarios
-    from verify.stats import analyze, summary_markdown
+    from verify.engine.results import read_manifest, read_scenarios
 
     folder = Path(folder)
     summary = analyze(folder)  # refuses an unfinished folder (exit 2)
@@ -120,14 +120,14 @@ def gate(folder, baseline=None, overrides=None) -> dict:
 def _against_baseline(summary: dict, baseline: Path, alpha: float) -> list[dict]:
     import json
 
-    from verify.results import read_manifest
+    from verify.engine.results import read_manifest
 
     m = read_manifest(baseline)
     if m is None or m.get("status") != "complete":
         raise InputError(baseline, "--baseline", "not a finished results folder")
     path = baseline / "summary.json"
     if not path.is_file():
-        from verify.stats import analyze
+        from verify.analysis.stats import analyze
 
         base = analyze(baseline)
     else:

@@ -29,7 +29,7 @@ import shapely
 from shapely.geometry import LineString, Point
 
 from model.angles import deg_to_rad, rad_to_deg
-from verify.mission import nearest_site
+from verify.missions.mission import nearest_site
 
 LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
 
@@ -199,8 +199,8 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.
     """Deterministic engine runs from the start for each wind direction and speed."""
     import jax
 
-    from verify import engine as E
-    from verify.campaign import Campaign, _default_start_heading
+    from verify.engine import simulate as E
+    from verify.engine.campaign import Campaign, _default_start_heading
 
     m = cm.mission
     winds = np.arange(0.0, 360.0, wind_step_deg)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from verify.results import read_scenarios
+from verify.engine.results import read_scenarios
 
 
 def outcome_lines(folder, manifest) -> list[str]:

@@ -1,0 +1,1 @@
+"""Results read: statistics, the audit, the gate, terminal summaries."""

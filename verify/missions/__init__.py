@@ -1,0 +1,1 @@
+"""Missions in: TOML reading, validation and compilation, geography, distance rasters."""
