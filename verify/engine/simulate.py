@@ -10,9 +10,9 @@ scenario has ended, so a chunk stops early.
 
 Checks after every step, from the compiled mission (first match wins, most severe
 first): numerical (a non-finite state), collision (signed distance to land at or below
-the hull margin), escaped (outside the operating area), reached (within the arrival
-radius); at the horizon, what is still sailing is a timeout. A scenario that ended
-freezes: its state and record no longer change.
+the hull margin; exact near the shore, see `verify.missions.shore`), escaped (outside
+the operating area), reached (within the arrival radius); at the horizon, what is still
+sailing is a timeout. A scenario that ended freezes: its state and record no longer change.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ import numpy as np
 from model.controller import Lookup, make_lookup
 from model.sensors import SensorNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
-from verify.missions.raster import Raster, bilinear, stack
+from verify.missions.raster import Raster, stack
+from verify.missions.shore import clearance as shore_clearance
+from verify.missions.shore import with_index
 
 RUNNING, REACHED, COLLISION, ESCAPED, NUMERICAL, TIMEOUT, PADDING = range(7)
 OUTCOMES = {
@@ -44,7 +46,9 @@ BLOCKS_PER_SEGMENT = 30
 class Checks(NamedTuple):
     """What the checks need from the compiled mission (shared by all scenarios)."""
 
-    sdf: Raster  # channels: signed distance to land (> 0 in water), to the area (> 0 inside)
+    sdf: Raster  # channels: signed distance to land (> 0 in water), to the area (> 0
+    # inside), and each cell's row of shore_table (-1: far from every boundary)
+    shore_table: jnp.ndarray  # [rows, K, 5] boundary segments near each cell (m)
     target_x: jnp.ndarray
     target_y: jnp.ndarray
     target_radius: jnp.ndarray
@@ -95,12 +99,13 @@ class Context(NamedTuple):
 def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Context:
     m = cm.mission
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    both = stack(cm.land_sdf, cm.area_sdf)
+    both = with_index(stack(cm.land_sdf, cm.area_sdf), cm.shore)
     sdf = Raster(jnp.asarray(both.values, dtype), as_f(both.x0), as_f(both.y0), as_f(both.res))
     return Context(
         lookup=make_lookup(cm.points, cm.headings, cm.counts, dtype),
         checks=Checks(
             sdf,
+            jnp.asarray(cm.shore.table, dtype),
             as_f(m.target[0]),
             as_f(m.target[1]),
             as_f(m.target_radius_m),
@@ -113,7 +118,7 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
 
 def _check(boat, checks: Checks):
     """Outcome code after a step (RUNNING if none) and the clearance to land (m)."""
-    clearance, inside = bilinear(checks.sdf, boat.x, boat.y)
+    clearance, inside = shore_clearance(checks.sdf, checks.shore_table, boat.x, boat.y)
     finite = jnp.all(jnp.isfinite(jnp.stack(list(boat))), axis=0)
     reached = jnp.hypot(boat.x - checks.target_x, boat.y - checks.target_y) <= checks.target_radius
     outcome = jnp.where(

@@ -6,7 +6,8 @@ the start, the target, and the reference points with their ordered headings. See
 (every problem is one `InputError`); a geographic mission is projected there, once, to
 the local metric frame. `compile_mission` turns it into what the engine and the reports
 use: padded heading tables in radians, the Voronoi cells clipped to the area, and signed
-distance rasters of the land and of the area.
+distance rasters of the land and of the area, and the segment tables that make the
+clearance exact near the shore (`shore.py`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from model.controller import ControllerParams
 from verify.errors import InputError
 from verify.missions.geography import Projection, read_land
 from verify.missions.raster import Raster, build_raster
+from verify.missions.shore import ShoreTable, build_shore_table
 from verify.missions.tomlread import Table, load_toml
 
 FRAMES = ("local", "lonlat")
@@ -100,6 +102,7 @@ class CompiledMission:
     cells: tuple  # [S] shapely Polygons: Voronoi cells clipped to the area
     land_sdf: Raster  # signed distance to land (m), > 0 in water
     area_sdf: Raster  # signed distance to the area's edge (m), > 0 inside
+    shore: ShoreTable  # boundary segments near each cell: exact clearance near the shore
     compile_s: float
 
     @property
@@ -330,6 +333,7 @@ def compile_mission(m: Mission) -> CompiledMission:
     try:
         land_sdf = build_raster(m.land, m.area.bounds, m.resolution_m)
         area_sdf = build_raster(m.area, m.area.bounds, m.resolution_m, sign=-1.0)
+        shore = build_shore_table(m.land, m.area, land_sdf, area_sdf)
     except ValueError as e:
         raise InputError(m.path, "map.resolution_m", str(e)) from None
     return CompiledMission(
@@ -340,6 +344,7 @@ def compile_mission(m: Mission) -> CompiledMission:
         cells=tuple(voronoi_cells(points, m.area)),
         land_sdf=land_sdf,
         area_sdf=area_sdf,
+        shore=shore,
         compile_s=time.perf_counter() - t0,
     )
 

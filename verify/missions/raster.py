@@ -89,6 +89,11 @@ def bilinear(r: Raster, x, y):
     2 x 2 patch around the point is fetched with one dynamic slice (one gather per lookup
     under vmap, the costly part on a CPU) and the result has the channels' shape.
     """
+    return bilinear_with_corner(r, x, y)[0]
+
+
+def bilinear_with_corner(r: Raster, x, y):
+    """`bilinear`, and the raw values at the patch's lower-left node (the cell's own data)."""
     ny, nx = r.values.shape[:2]
     fx = jnp.clip((x - r.x0) / r.res, 0.0, nx - 1.0)
     fy = jnp.clip((y - r.y0) / r.res, 0.0, ny - 1.0)
@@ -100,7 +105,7 @@ def bilinear(r: Raster, x, y):
     patch = jax.lax.dynamic_slice(r.values, (j, i, *zeros), (2, 2, *extra))
     bottom = (1.0 - tx) * patch[0, 0] + tx * patch[0, 1]
     top = (1.0 - tx) * patch[1, 0] + tx * patch[1, 1]
-    return (1.0 - ty) * bottom + ty * top
+    return (1.0 - ty) * bottom + ty * top, patch[0, 0]
 
 
 def stack(*rasters: Raster) -> Raster:
