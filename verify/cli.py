@@ -14,7 +14,7 @@ from pathlib import Path
 import click
 
 from verify import __version__
-from verify.errors import COMMAND_LINE, EXIT_BAD_INPUT, InputError
+from verify.errors import COMMAND_LINE, EXIT_BAD_INPUT, InputError, Stopped
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
@@ -352,6 +352,7 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
     from verify.engine.runner import run_campaign
 
     campaign = load_campaign(campaign_file, scenarios, seed, chunk_size)
+    _stop_on_sigterm()
     manifest = run_campaign(
         campaign,
         out,
@@ -447,6 +448,49 @@ def replay(folder, scenario, out, plot):
     return 0 if same else 1
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM ends a run the way Ctrl-C does: between two parts, with a resume hint."""
+    import signal
+
+    def stop(signum, frame):
+        raise Stopped(128 + signum, "stopped by SIGTERM")
+
+    signal.signal(signal.SIGTERM, stop)
+
+
+@cli.command("verify-results")
+@click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
+def verify_results(folder):
+    """Check a results folder against its manifest: every file's size, sha256 and rows.
+
+    Prints one line per file; exit 0 when everything matches, 2 when anything is damaged,
+    missing, unlisted or unfinished (aggregates that differ are reported, not fatal:
+    `sailverify report` rewrites them).
+    """
+    from verify.engine import results as R
+
+    m = R.check_manifest(folder)
+    bad = []
+    for name, entry in sorted(m["files"].items()):
+        try:
+            R.verify_file(folder, name, entry)
+            click.echo(f"ok       {name}")
+        except InputError as e:
+            bad.append(e)
+            click.echo(f"DAMAGED  {name}: {e.field}: {e.message}")
+    for name, entry in sorted((m.get("aggregates") or {}).items()):
+        try:
+            R.verify_file(folder, name, entry)
+            click.echo(f"ok       {name}")
+        except InputError as e:
+            click.echo(f"stale    {name}: {e.field}: {e.message} (sailverify report rewrites it)")
+    if bad:
+        raise bad[0]
+    R.check_folder(folder, hashes=False)  # unlisted parts, unfinished runs
+    click.echo(f"{folder}: {len(m['files'])} files match the manifest; the run is complete")
+    return 0
+
+
 def _use_all_cores() -> None:
     """One XLA host device per core, so that a chunk is sharded over all of them.
 
@@ -515,6 +559,9 @@ def main(argv=None) -> None:
     except click.Abort:
         click.echo("sailverify: interrupted", err=True)
         sys.exit(130)
+    except Stopped as e:
+        click.echo(f"sailverify: {e.message}", err=True)
+        sys.exit(e.code)
     sys.exit(rv if isinstance(rv, int) else 0)
 
 

@@ -16,3 +16,11 @@ class InputError(Exception):
 
     def line(self) -> str:
         return f"sailverify: error: {self.where}: {self.field}: {self.message}"
+
+
+class Stopped(Exception):
+    """A signal asked a run to stop; ``code`` is the shell's exit status for it."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code, self.message = code, message

@@ -48,7 +48,7 @@ def gate(folder, baseline=None, overrides=None) -> dict:
 
     from verify.analysis.stats import analyze, summary_markdown
     from verify.atomic import atomic_path
-    from verify.engine.results import read_manifest, read_scenarios
+    from verify.engine.results import read_manifest, read_scenarios, record_aggregates
 
     folder = Path(folder)
     summary = analyze(folder)  # refuses an unfinished folder (exit 2)
@@ -114,24 +114,25 @@ def gate(folder, baseline=None, overrides=None) -> dict:
     ]
     with atomic_path(folder / "summary.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
+    record_aggregates(folder)
     return result
 
 
 def _against_baseline(summary: dict, baseline: Path, alpha: float) -> list[dict]:
     import json
 
-    from verify.engine.results import read_manifest
+    from verify.engine.results import check_aggregates, check_folder
 
-    m = read_manifest(baseline)
-    if m is None or m.get("status") != "complete":
-        raise InputError(baseline, "--baseline", "not a finished results folder")
-    path = baseline / "summary.json"
-    if not path.is_file():
+    try:
+        m = check_folder(baseline)  # a damaged or unfinished baseline is refused (exit 2)
+    except InputError as e:
+        raise InputError(e.where, f"--baseline {e.field}", e.message) from None
+    if "summary.json" in (m.get("aggregates") or {}) and not check_aggregates(baseline, m):
+        base = json.loads((baseline / "summary.json").read_text())
+    else:
         from verify.analysis.stats import analyze
 
         base = analyze(baseline)
-    else:
-        base = json.loads(path.read_text())
     k1, n1 = summary["outcomes"]["reached"]["count"], summary["scenarios"]
     k0, n0 = base["outcomes"]["reached"]["count"], base["scenarios"]
     _, p = fisher_exact([[k1, n1 - k1], [k0, n0 - k0]], alternative="less")

@@ -182,19 +182,10 @@ def analyze(folder, overrides=None) -> dict:
     from pathlib import Path
 
     from verify.atomic import atomic_path
-    from verify.engine.results import read_manifest, read_scenarios, read_tracks
-    from verify.errors import InputError
+    from verify.engine.results import check_folder, read_scenarios, read_tracks, record_aggregates
 
     folder = Path(folder)
-    manifest = read_manifest(folder)
-    if manifest is None:
-        raise InputError(folder, "manifest.json", "not a results folder (no manifest.json)")
-    if manifest.get("status") != "complete":
-        raise InputError(
-            folder,
-            "manifest.json",
-            "the campaign is not finished: sailverify run ... --resume first",
-        )
+    manifest = check_folder(folder)  # refuses a damaged or unfinished folder (exit 2)
     s = settings_from(manifest, overrides)
     df = read_scenarios(folder)
     names = manifest["mission"]["sites"]
@@ -262,6 +253,7 @@ def analyze(folder, overrides=None) -> dict:
         tmp.write_text(json.dumps(summary, indent=2))
     with atomic_path(folder / "summary.md") as tmp:
         tmp.write_text(summary_markdown(summary))
+    record_aggregates(folder)
     return summary
 
 

@@ -8,36 +8,66 @@ OUT/tracks/part-NNNNN.parquet     track samples of chunk NNNNN
 OUT/mission/                  the compiled mission as the engine used it
 ```
 
-Every file is written atomically (temporary name, then rename). A chunk is done when its
-scenarios part exists: the tracks part is written first, so an interrupted chunk leaves
-at most a tracks part that the resumed run overwrites. The manifest is rewritten after
-each chunk; its ``chunks.done`` list is a record, the part files are the truth.
+Every file is written atomically (temporary name, then rename). The manifest is the
+truth: it lists every file the run wrote (``files``: path -> rows, bytes, sha256) and is
+rewritten after each chunk; a chunk is done when its scenarios part is listed there.
+A part on disk that the manifest does not list (a run killed between the rename and the
+manifest) is discarded and its chunk run again.
+
+Every reader opens a folder through `check_folder`, which refuses (one `InputError`,
+exit 2) a manifest that is not JSON or lacks a field, a listed file that is missing,
+truncated or edited (size, sha256, row count), a part nobody listed, and, unless asked
+otherwise, an unfinished run. A run holds ``.lock`` (pid and host) while it writes.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import os
 import platform
+import socket
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from verify.atomic import atomic_path
+from verify.errors import InputError
 
 MANIFEST = "manifest.json"
+LOCK = ".lock"
 SCENARIOS, TRACKS, MISSION = "scenarios", "tracks", "mission"
-FORMAT = 1
+# written after the run by `analyze` and `gate`, listed under the manifest's "aggregates"
+AGGREGATES = ("sites.parquet", "site_sectors.parquet", "summary.json", "summary.md")
+FORMAT = 2  # 2: the manifest lists every file with its rows, bytes and sha256
 
 
 def part_name(chunk: int) -> str:
     return f"part-{chunk:05d}.parquet"
 
 
-def write_part(folder: Path, kind: str, chunk: int, table: pa.Table) -> None:
-    path = folder / kind / part_name(chunk)
-    with atomic_path(path) as tmp:
+def file_entry(path: Path, rows: int | None = None) -> dict:
+    """What the manifest records of a file: its size, content hash and (parts) row count."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    entry = {"bytes": path.stat().st_size, "sha256": h.hexdigest()}
+    if rows is not None:
+        entry["rows"] = int(rows)
+    return entry
+
+
+def write_part(folder: Path, kind: str, chunk: int, table: pa.Table) -> tuple[str, dict]:
+    """Write a part atomically; returns its manifest key and entry (hashed before the
+    rename, so the entry describes exactly the bytes that were written)."""
+    name = f"{kind}/{part_name(chunk)}"
+    with atomic_path(folder / name) as tmp:
         pq.write_table(table, tmp, compression="zstd")
+        entry = file_entry(tmp, table.num_rows)
+    return name, entry
 
 
 def clean_temporaries(folder: Path) -> None:
@@ -47,19 +77,230 @@ def clean_temporaries(folder: Path) -> None:
             p.unlink(missing_ok=True)
 
 
-def done_chunks(folder: Path) -> set[int]:
-    """Chunks whose scenarios part is on disk."""
-    d = folder / SCENARIOS
-    if not d.is_dir():
-        return set()
-    return {int(p.stem.split("-")[1]) for p in d.glob("part-*.parquet")}
+def done_chunks(manifest: dict) -> set[int]:
+    """Chunks whose scenarios part the manifest lists."""
+    return {
+        int(k.split("-")[1].split(".")[0])
+        for k in manifest.get("files", {})
+        if k.startswith(SCENARIOS + "/")
+    }
+
+
+def discard_unlisted(folder: Path, manifest: dict) -> list[str]:
+    """Remove parts on disk that the manifest does not list (their chunk runs again)."""
+    listed, gone = set(manifest.get("files", {})), []
+    for kind in (SCENARIOS, TRACKS):
+        for p in sorted((Path(folder) / kind).glob("part-*.parquet")):
+            if f"{kind}/{p.name}" not in listed:
+                p.unlink()
+                gone.append(f"{kind}/{p.name}")
+    return gone
 
 
 def read_manifest(folder: Path) -> dict | None:
+    """The manifest as a dict, None if there is none; refuses one that is not a JSON object."""
     path = Path(folder) / MANIFEST
     if not path.is_file():
         return None
-    return json.loads(path.read_text())
+    try:
+        m = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        why = f"is not JSON ({e.__class__.__name__}): damaged"
+        raise InputError(path, "manifest", why) from None
+    if not isinstance(m, dict):
+        raise InputError(path, "manifest", "is not a JSON object: damaged")
+    return m
+
+
+# (path in the manifest, type) of every field a reader relies on
+_FIELDS = (
+    (("format",), int),
+    (("status",), str),
+    (("seed",), int),
+    (("campaign",), dict),
+    (("campaign", "path"), str),
+    (("campaign", "scenarios"), int),
+    (("campaign", "seed"), int),
+    (("campaign", "chunk_size"), int),
+    (("campaign", "horizon_s"), (int, float)),
+    (("campaign", "dt_s"), (int, float)),
+    (("campaign", "sha256"), str),
+    (("mission",), dict),
+    (("mission", "sites"), list),
+    (("mission", "sha256"), str),
+    (("chunks",), dict),
+    (("chunks", "total"), int),
+    (("files",), dict),
+    (("outcomes",), list),
+)
+
+
+def _field(manifest: dict, path: tuple):
+    v = manifest
+    for k in path:
+        if not isinstance(v, dict) or k not in v:
+            return KeyError
+        v = v[k]
+    return v
+
+
+def check_manifest(folder: Path) -> dict:
+    """The manifest, with every field readers use present and of the right type."""
+    folder = Path(folder)
+    where = folder / MANIFEST
+    m = read_manifest(folder)
+    if m is None:
+        raise InputError(folder, MANIFEST, "not a results folder (no manifest.json)")
+    fmt = m.get("format")
+    if isinstance(fmt, int) and not isinstance(fmt, bool) and fmt != FORMAT:
+        raise InputError(
+            where, "format", f"is {fmt}; this sailverify reads format {FORMAT}: run it again"
+        )
+    for path, kind in _FIELDS:
+        v = _field(m, path)
+        name = ".".join(path)
+        if v is KeyError:
+            raise InputError(where, name, "is missing (damaged or edited)")
+        bad_bool = isinstance(v, bool) and kind is not bool
+        if bad_bool or not isinstance(v, kind):
+            raise InputError(where, name, f"has the wrong type ({type(v).__name__}): damaged")
+    if m["seed"] != m["campaign"]["seed"] or m["campaign"]["scenarios"] <= 0:
+        raise InputError(where, "seed", "disagrees with campaign.seed (damaged or edited)")
+    for name, e in m["files"].items():
+        ok = (
+            isinstance(e, dict)
+            and isinstance(e.get("sha256"), str)
+            and isinstance(e.get("bytes"), int)
+            and (".." not in Path(name).parts)
+        )
+        if not ok:
+            raise InputError(where, f"files.{name}", "is not a valid file entry: damaged")
+    return m
+
+
+def check_folder(folder, complete: bool = True, hashes: bool = True) -> dict:
+    """Check a results folder before anything reads it; returns its manifest.
+
+    Refuses (`InputError`) a damaged manifest, a listed file that is missing or whose
+    size, sha256 or row count differ, a part the manifest does not list and, with
+    ``complete``, a run that has not finished.
+    """
+    folder = Path(folder)
+    m = check_manifest(folder)
+    for name, e in m["files"].items():
+        verify_file(folder, name, e, hashes)
+    listed = set(m["files"])
+    for kind in (SCENARIOS, TRACKS):
+        for p in sorted((folder / kind).glob("part-*.parquet")):
+            if f"{kind}/{p.name}" not in listed:
+                raise InputError(p, "part", "is not listed in the manifest (foreign or left over)")
+    if complete:
+        if m["status"] != "complete":
+            raise InputError(
+                folder,
+                "status",
+                f"the campaign is not finished ({m['status']}); finish it with --resume",
+            )
+        rows = sum(e.get("rows", 0) for k, e in m["files"].items() if k.startswith(SCENARIOS))
+        if rows != m["campaign"]["scenarios"]:
+            raise InputError(
+                folder / SCENARIOS,
+                "rows",
+                f"{rows} scenario rows listed for {m['campaign']['scenarios']} scenarios: "
+                "incomplete",
+            )
+    return m
+
+
+def verify_file(folder: Path, name: str, entry: dict, hashes: bool = True) -> None:
+    """One listed file against its entry: present, same size, same sha256, same rows."""
+    path = Path(folder) / name
+    if not path.is_file():
+        raise InputError(path, "file", "is listed in the manifest but missing")
+    if path.stat().st_size != entry["bytes"]:
+        raise InputError(
+            path,
+            "bytes",
+            f"{path.stat().st_size} bytes, the manifest says {entry['bytes']} "
+            "(truncated or edited)",
+        )
+    if hashes and file_entry(path)["sha256"] != entry["sha256"]:
+        raise InputError(path, "sha256", "hash does not match the manifest (damaged or edited)")
+    if "rows" in entry:
+        try:
+            rows = pq.ParquetFile(path).metadata.num_rows
+        except Exception as e:  # noqa: BLE001  any unreadable part is damage, said in one line
+            raise InputError(path, "parquet", f"cannot be read ({e.__class__.__name__})") from None
+        if rows != entry["rows"]:
+            raise InputError(path, "rows", f"{rows} rows, the manifest says {entry['rows']}")
+
+
+def record_aggregates(folder: Path) -> None:
+    """List the aggregates written after the run (sites, summary) in the manifest."""
+    folder = Path(folder)
+    m = read_manifest(folder)
+    m["aggregates"] = {n: file_entry(folder / n) for n in AGGREGATES if (folder / n).is_file()}
+    write_manifest(folder, m)
+
+
+def check_aggregates(folder: Path, manifest: dict) -> list[str]:
+    """The listed aggregates that no longer match (they are rewritten by `report`)."""
+    bad = []
+    for name, e in (manifest.get("aggregates") or {}).items():
+        try:
+            verify_file(folder, name, e)
+        except InputError as err:
+            bad.append(err.line().removeprefix("sailverify: error: "))
+    return bad
+
+
+@contextlib.contextmanager
+def hold_lock(folder: Path, log=print):
+    """Hold ``folder/.lock`` (pid, host) while writing; a stale lock of a dead process on
+    this host is taken over with a warning; a live one is refused."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK
+    me = {"pid": os.getpid(), "host": socket.gethostname()}
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = json.loads(path.read_text())
+                pid, host = int(holder["pid"]), str(holder["host"])
+            except (OSError, ValueError, KeyError, TypeError):
+                pid, host = None, me["host"]
+            if host == me["host"] and pid is not None and _alive(pid):
+                raise InputError(
+                    path, "lock", f"a run (pid {pid} on {host}) is writing this folder; wait for it"
+                ) from None
+            if host != me["host"]:
+                raise InputError(
+                    path,
+                    "lock",
+                    f"held by pid {pid} on host {host}; if that run is dead, remove the lock",
+                ) from None
+            log(f"warning: {path}: taking over a stale lock (pid {pid} is not running)")
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def write_manifest(folder: Path, manifest: dict) -> None:

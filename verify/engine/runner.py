@@ -16,14 +16,16 @@ import numpy as np
 import pyarrow as pa
 
 from verify.engine import results as R
-from verify.errors import COMMAND_LINE, InputError
+from verify.errors import COMMAND_LINE, InputError, Stopped
 
 
-def _check_folder(out: Path, campaign, resume: bool, force: bool):
+def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
     """Decide what to do with an existing folder. Returns the chunks already done."""
-    manifest = R.read_manifest(out)
+    manifest = None if force else R.read_manifest(out)
+    if manifest is None and force and (out / R.MANIFEST).is_file():
+        manifest = {}
     if manifest is None:
-        if out.exists() and any(out.iterdir()):
+        if out.exists() and any(p.name != R.LOCK for p in out.iterdir()):
             raise InputError(
                 out,
                 "--out",
@@ -33,12 +35,13 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool):
     if force:
         for name in (R.SCENARIOS, R.TRACKS, R.MISSION, "report"):
             shutil.rmtree(out / name, ignore_errors=True)
-        for name in (R.MANIFEST, "sites.parquet", "summary.json", "summary.md"):
+        for name in R.AGGREGATES + (R.MANIFEST,):
             (out / name).unlink(missing_ok=True)
         return set(), None
+    manifest = R.check_manifest(out)
     mine = campaign.resolved()
-    theirs = manifest.get("campaign", {})
-    for key in ("sha256", "scenarios", "seed"):
+    theirs = manifest["campaign"]
+    for key in ("scenarios", "seed"):
         if theirs.get(key) != mine[key]:
             raise InputError(
                 out,
@@ -46,24 +49,60 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool):
                 f"holds results of another campaign ({key} differs); "
                 "use another folder or --force to start over",
             )
+    if theirs["sha256"] != mine["sha256"]:
+        what = (
+            f"the mission ({campaign.mission.path} or its map)"
+            if manifest["mission"]["sha256"] != campaign.mission.sha256
+            else f"the campaign file ({campaign.path})"
+        )
+        raise InputError(
+            out,
+            "--out",
+            f"{what} changed since this folder was written; "
+            "use another folder or --force to start over",
+        )
     complete = manifest.get("status") == "complete"
     if not resume:
         what = "a finished" if complete else "an unfinished"
         hint = "--resume (does nothing)" if complete else "--resume to finish it"
         raise InputError(out, "--out", f"already holds {what} campaign; use {hint} or --force")
     R.clean_temporaries(out)
-    return R.done_chunks(out), manifest
+    for name, entry in manifest["files"].items():  # resume only on sound parts
+        R.verify_file(out, name, entry)
+    for name in R.discard_unlisted(out, manifest):
+        log(f"discarded {name}: written but not recorded in the manifest; its chunk runs again")
+    return R.done_chunks(manifest), manifest
 
 
 def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=print) -> dict:
-    """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest."""
+    """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest.
+
+    One writer at a time (``OUT/.lock``). A failed write (disk full, no permission) is an
+    `InputError` naming the folder, with the parts written so far intact for ``--resume``;
+    KeyboardInterrupt and `Stopped` (SIGTERM, see the CLI) end the run between two parts.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "--out", "exists and is not a folder")
+    with R.hold_lock(out, log):
+        try:
+            return _run_locked(campaign, out, resume, force, quiet, log)
+        except OSError as e:
+            raise InputError(
+                out,
+                "--out",
+                f"cannot write ({e.strerror or e}); the parts written so far are kept: "
+                "make room or fix the permissions, then run again with --resume",
+            ) from None
+
+
+def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
     import jax
 
     from verify.engine import simulate as E
     from verify.missions.mission import compile_mission, write_geometry
 
-    out = Path(out)
-    done, previous = _check_folder(out, campaign, resume, force)
+    done, previous = _check_folder(out, campaign, resume, force, log)
     if previous is not None and previous["campaign"]["chunk_size"] != campaign.chunk_size:
         campaign = _with_chunk(campaign, previous["campaign"]["chunk_size"])
         log(f"resuming with the folder's chunk size {campaign.chunk_size}")
@@ -76,7 +115,11 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
     t_wall = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     cm = compile_mission(campaign.mission)
-    write_geometry(cm, out / R.MISSION)
+    files = dict(previous["files"]) if previous else {}
+    if previous is None:
+        write_geometry(cm, out / R.MISSION)
+        for p in sorted((out / R.MISSION).iterdir()):
+            files[f"{R.MISSION}/{p.name}"] = R.file_entry(p)
 
     devices = jax.devices()
     n_lanes = E.lanes(min(size, n), len(devices))
@@ -99,6 +142,7 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
         "chunks": {"total": n_chunks, "size": size, "lanes": n_lanes, "done": sorted(done)},
         "outcomes": list(E.OUTCOMES.values()),
         "timings": timings,
+        "files": files,
     }
     R.write_manifest(out, manifest)
 
@@ -131,12 +175,22 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
             end = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.sim.boat)
             timings["engine_s"] = round(timings["engine_s"] + time.perf_counter() - t0, 3)
             timings["boat_steps"] = int(timings["boat_steps"] + rec.end_step.sum())
-            R.write_part(out, R.TRACKS, chunk, _tracks_table(ids, samples, steps, campaign.dt_s))
-            R.write_part(out, R.SCENARIOS, chunk, _scenarios_table(cols, rec, end, cm, campaign))
+            tracks = _tracks_table(ids, samples, steps, campaign.dt_s)
+            files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
+            table = _scenarios_table(cols, rec, end, cm, campaign)
+            files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
             done.add(chunk)
             manifest["chunks"]["done"] = sorted(done)
             R.write_manifest(out, manifest)
             progress.chunk_done(len(ids))
+    except (KeyboardInterrupt, Stopped) as e:
+        progress.close()
+        code = e.code if isinstance(e, Stopped) else 130
+        raise Stopped(
+            code,
+            f"stopped: {len(done)} of {n_chunks} chunks are written in {out}; finish with "
+            f"sailverify run {campaign.path} --out {out} --resume",
+        ) from None
     finally:
         progress.close()
     manifest["status"] = "complete"
@@ -302,9 +356,7 @@ def replay_scenario(folder, scenario_id: int):
     from verify.missions.mission import compile_mission
 
     folder = Path(folder)
-    manifest = R.read_manifest(folder)
-    if manifest is None:
-        raise InputError(folder, "manifest.json", "not a results folder (no manifest.json)")
+    manifest = R.check_folder(folder, complete=False)
     resolved = manifest["campaign"]
     n = resolved["scenarios"]
     if not 0 <= scenario_id < n:
