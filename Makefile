@@ -28,12 +28,13 @@ test: $(STAMP)
 
 # The project judged by its own tool: the shipped missions audited (the lake must pass;
 # the Brest Gulf mission is known to fail, so its audit is printed, not gating), and a
-# small Brest Gulf campaign gated against regressions (see ci.toml).
+# small Brest Gulf campaign gated against regressions (see ci.toml), with a Fisher exact
+# test against the committed baseline results of the same campaign (ci-baseline/).
 gate: $(STAMP)
 	$(VENV)/bin/sailverify audit campaigns/lake_tycolo/mission.toml --no-sweep --out $(OUT)/audit-lake
 	-$(VENV)/bin/sailverify audit campaigns/brest_gulf/mission.toml --no-sweep --out $(OUT)/audit-brest
 	$(VENV)/bin/sailverify run campaigns/brest_gulf/ci.toml --out $(OUT)/ci-gate --force --quiet
-	$(VENV)/bin/sailverify gate $(OUT)/ci-gate
+	$(VENV)/bin/sailverify gate $(OUT)/ci-gate --baseline campaigns/brest_gulf/ci-baseline
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
