@@ -183,3 +183,40 @@ def test_ten_minute_trajectory_matches_reference():
     assert abs(float(wrap_pi(final.boat.theta - rs["boat"]["theta"]))) < 1e-6
     # a trajectory that means something: it crossed cells and switched headings
     assert len(set(sites)) >= 2 and switches >= 1
+
+
+def test_ten_minute_float32_trajectory_stays_near_the_float64_one():
+    """The engine's precision over a whole run: the float32 rollout against the float64
+    rollout (itself equal to the reference above) with the same noise.
+
+    Measured on this trajectory: the discrete trace (site, heading index, sail phase,
+    restarts) is the same for the first 1212 ticks (121 s), with the position within
+    0.6 m (1e-5 m at first, growing through the heading dynamics); then a decision of
+    the controller goes the other way and the two are different sample paths of the same
+    scenario. Asserted: at least 1000 equal ticks, within 2 m. So a float32 campaign is
+    reproducible with itself (same table on any chunking or device), not pathwise equal
+    to a float64 one; its statistics are what the float64 tests vouch for."""
+    dt, n_steps = 0.1, 6000
+    runs = {}
+    drawn = jax.vmap(lambda k: draw_noise(k, (), np.float64))(
+        jax.random.split(jax.random.key(3), n_steps)
+    )
+    for dtype in (np.float64, np.float32):
+        _, params = _trajectory_setup(dtype)
+        z = jnp.zeros((), dtype)
+        start = BoatState(x=z - 150.0, y=z + 80.0, theta=z + 0.3, v=z, omega=z)
+        noises = cast_floats(drawn, dtype)
+        final, infos = jax.jit(rollout)(sim_init(start, params.controller), noises, params, dt)
+        runs[dtype] = (final, infos)
+    (f64, i64), (f32, i32) = runs[np.float64], runs[np.float32]
+    gx = lambda i: np.asarray(i.readings.gps_x, np.float64)  # noqa: E731  same noise in both
+    gy = lambda i: np.asarray(i.readings.gps_y, np.float64)  # noqa: E731
+    gap = np.hypot(gx(i64) - gx(i32), gy(i64) - gy(i32))
+    differ = np.zeros(n_steps, bool)
+    for field in ("site", "heading_idx", "phase", "sweep_started"):
+        differ |= np.asarray(getattr(i64.control, field)) != np.asarray(getattr(i32.control, field))
+    first = int(np.argmax(differ)) if differ.any() else n_steps
+    print(f"first discrete difference at tick {first}; gap before it {gap[:first].max():.2e} m")
+    # until the sail search takes another branch the float32 run follows the float64 one
+    # to rounding; after it, the runs are different (equally valid) sample paths
+    assert first >= 1000 and gap[:first].max() < 2.0
