@@ -206,9 +206,9 @@ def test_ten_minute_float32_trajectory_stays_near_the_float64_one():
         z = jnp.zeros((), dtype)
         start = BoatState(x=z - 150.0, y=z + 80.0, theta=z + 0.3, v=z, omega=z)
         noises = cast_floats(drawn, dtype)
-        final, infos = jax.jit(rollout)(sim_init(start, params.controller), noises, params, dt)
-        runs[dtype] = (final, infos)
-    (f64, i64), (f32, i32) = runs[np.float64], runs[np.float32]
+        _, infos = jax.jit(rollout)(sim_init(start, params.controller), noises, params, dt)
+        runs[dtype] = infos
+    i64, i32 = runs[np.float64], runs[np.float32]
     gx = lambda i: np.asarray(i.readings.gps_x, np.float64)  # noqa: E731  same noise in both
     gy = lambda i: np.asarray(i.readings.gps_y, np.float64)  # noqa: E731
     gap = np.hypot(gx(i64) - gx(i32), gy(i64) - gy(i32))
