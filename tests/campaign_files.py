@@ -158,3 +158,14 @@ def unfinished_copy(folder: Path, dest: Path) -> Path:
     m["status"] = "running"
     write_manifest(dest, m)
     return dest
+
+
+def finished_tiny(folder: Path, scenarios: int = 64, chunk_size: int = 32, horizon_s=300.0):
+    """(campaign file, results folder) of a finished short tiny-bay campaign in ``folder``."""
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import run_campaign
+
+    c = tiny_campaign(folder / "c", [("horizon_s = 900.0", f"horizon_s = {horizon_s}")])
+    out = folder / "out"
+    run_campaign(load_campaign(c, scenarios=scenarios, chunk_size=chunk_size), out, quiet=True)
+    return c, out

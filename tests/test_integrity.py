@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from campaign_files import tiny_campaign
+from campaign_files import finished_tiny, tiny_campaign
 from clirun import run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -27,10 +27,7 @@ SHORT = [("horizon_s = 900.0", "horizon_s = 300.0")]
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     """A finished 64-scenario campaign of the tiny bay, in chunks of 32."""
-    d = tmp_path_factory.mktemp("integrity")
-    c = tiny_campaign(d / "c", SHORT)
-    run_campaign(load_campaign(c, scenarios=64, chunk_size=32), d / "out", quiet=True)
-    return c, d / "out"
+    return finished_tiny(tmp_path_factory.mktemp("integrity"))
 
 
 def _copy(finished, tmp_path):

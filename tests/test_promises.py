@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from campaign_files import purpose_built, tiny_campaign
+from campaign_files import finished_tiny, purpose_built, tiny_campaign
 from clirun import run_cli
 from scipy import stats
 
@@ -29,10 +29,7 @@ SHORT = [("horizon_s = 900.0", "horizon_s = 300.0")]
 
 @pytest.fixture(scope="module")
 def run64(tmp_path_factory):
-    d = tmp_path_factory.mktemp("promises")
-    c = tiny_campaign(d / "c", SHORT)
-    run_campaign(load_campaign(c, scenarios=64, chunk_size=32), d / "out", quiet=True)
-    return c, d / "out"
+    return finished_tiny(tmp_path_factory.mktemp("promises"))
 
 
 # --- sampling ------------------------------------------------------------------------
