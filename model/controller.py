@@ -35,6 +35,36 @@ table and the controller parameters; there is no wind anywhere in its signature.
    boat clockwise in the paper's model); beyond +-90 degrees of error, full lock toward the
    target.
 
+Getting out of trouble (settings with defaults; ``PAPER`` turns them all off, so that the
+paper's literal controller stays available as ``[controller] preset = "paper"``):
+
+* Site hysteresis (``site_margin``, 15 m): a new site is taken only when its reference
+  point is that much nearer than the current one, so GPS noise along a cell edge does not
+  flip the site (and restart the sail search) at every fix.
+* Stall check (``stall_speed``, 0.15 m/s, every ``stall_window``, 30 s): during the grace
+  period, a boat on its heading (compass within ``sail_on_course``) that moved less than
+  stall_speed * stall_window over a window has stalled on it (inside the no-go zone):
+  the next heading is taken at once, not after the whole grace period and window. A
+  boat still turning onto its heading is slow too, and is left alone.
+* Unpinning (``unpin_after``, 30 s): a boat whose compass stays off course (beyond
+  ``sail_on_course``) that long, in any phase of the search, is held there by its own
+  sail (the sail's torque against a rudder at full lock, e.g. dead downwind with the
+  sheet tight); the sheet then steps through the sweep's values, one per trial period,
+  until one lets the rudder turn the boat. (The timer holds during compass outages.)
+* Keeping the trim (``sail_keep``, 20 deg): after a heading change to a target this close
+  to the old one, the search re-measures its trim (REF) instead of waiting and sweeping.
+* Integral rudder (``rudder_ki``, default 0 = the paper's proportional rudder): the
+  integral of the error since the heading change (conditional integration: it grows
+  only while the command stays inside the rudder's limits, and not past 90 degrees of
+  error) removes the steady heading error that the sail's torque leaves.
+* At a limit of the sheet, hill climbing turns round instead of trying the same sheet.
+
+Exactly head to wind the sail is slack for every sheet (the paper's model): no force, no
+torque, and with no water speed the rudder does nothing either, so nothing the
+controller does can turn the boat; it drifts backward until a wave or a wind shift
+turns it. The stall check makes it take its next heading quickly, so that it is steering
+for a sailable heading the moment the boat falls off.
+
 Sensor faults (what we chose):
 
 * No GPS fix: the site, the course check and the sail search hold. Their timers
@@ -107,6 +137,24 @@ class ControllerParams(NamedTuple):
     check_grace: float = 120.0  # GPS time after a heading change before the check starts (s)
     check_window: float = 30.0  # observation window of the course check (s, > 0)
     check_tol: float = deg_to_rad(40.0)  # half-width of the tolerance zone (rad)
+    # Getting out of trouble (see "Getting out of trouble" above; PAPER turns them off).
+    site_margin: float = 15.0  # a new site must be this much nearer than the current (m)
+    unpin_after: float = 30.0  # WAIT this long off course: step the sheet to help (s)
+    stall_window: float = 30.0  # stall check period during the grace period (s, > 0)
+    stall_speed: float = 0.15  # slower than this over a window is a stall (m/s); 0: off
+    sail_keep: float = deg_to_rad(20.0)  # a new target this close keeps the trim (rad)
+    rudder_ki: float = 0.0  # integral gain (rad of rudder per rad s of error); 0: off
+
+
+# The paper's literal controller (`[controller] preset = "paper"`): no hysteresis, no
+# unpinning, no stall check, a sweep after every heading change, a proportional rudder.
+PAPER = dict(
+    site_margin=0.0,
+    unpin_after=math.inf,
+    stall_speed=0.0,
+    sail_keep=0.0,
+    rudder_ki=0.0,
+)
 
 
 class ControllerState(NamedTuple):
@@ -132,6 +180,11 @@ class ControllerState(NamedTuple):
     check_x: jnp.ndarray  # course checkpoint (m)
     check_y: jnp.ndarray
     rudder: jnp.ndarray  # last rudder command (rad), held without compass
+    off_course_t: jnp.ndarray  # time with the compass off course since last on it (s)
+    stall_t: jnp.ndarray  # GPS time of the stall check (s)
+    stall_x: jnp.ndarray  # fix at the start of the stall window (m)
+    stall_y: jnp.ndarray
+    rudder_i: jnp.ndarray  # integral of the heading error since the heading change (rad s)
 
 
 class Commands(NamedTuple):
@@ -177,6 +230,11 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         check_x=zero,
         check_y=zero,
         rudder=zero,
+        off_course_t=zero,
+        stall_t=zero,
+        stall_x=zero,
+        stall_y=zero,
+        rudder_i=zero,
     )
 
 
@@ -186,21 +244,50 @@ def nearest_site(x, y, points):
     return jnp.argmin(d2).astype(jnp.int32)
 
 
+def site_with_margin(x, y, points, current, margin):
+    """The site after a fix at (x, y): the nearest reference point, but the current site
+    is kept unless the nearest is more than ``margin`` metres nearer (no chatter along a
+    cell edge from GPS noise). Before the first site (``current`` < 0): the nearest."""
+    d2 = (points[:, 0] - x) ** 2 + (points[:, 1] - y) ** 2
+    best = jnp.argmin(d2).astype(jnp.int32)
+    closer = jnp.sqrt(d2[best]) + margin < jnp.sqrt(d2[jnp.maximum(current, 0)])
+    return jnp.where((current < 0) | closer, best, current).astype(jnp.int32)
+
+
 def sheet_command(cs: ControllerState, cp: ControllerParams):
-    """The sheet the search holds in its current phase (rad)."""
+    """The sheet the search holds in its current phase (rad).
+
+    In any phase, once the boat has been off course (compass error beyond
+    ``sail_on_course``) for ``unpin_after`` seconds, the sheet steps through the sweep's
+    values instead, one every trial period, because a trim can pin the boat against its
+    rudder (the sail's torque turns the boat as well) and another one lets it turn."""
     # jnp, not the operator: with numpy scalars float32 / int32 would be float64
     step = (cp.sheet_max - cp.sheet_min) / jnp.asarray(cp.sweep_n - 1, jnp.int32)
     sweep = cp.sheet_min + step * cs.sweep_idx
     trial = jnp.clip(cs.best_sheet + cs.climb_dir * cp.climb_delta, cp.sheet_min, cp.sheet_max)
-    return jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))
+    unpinning = cs.off_course_t >= cp.unpin_after
+    late = jnp.where(unpinning, cs.off_course_t - cp.unpin_after, 0.0)
+    k = jnp.floor(late / (cp.sail_settle + cp.sail_dwell)).astype(jnp.int32) % cp.sweep_n
+    held = cp.sheet_min + step * k
+    search = jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))
+    return jnp.where(unpinning, held, search)
 
 
-def rudder_law(e, cp: ControllerParams):
-    """Rudder (rad) for a heading error e = wrap(target - compass) (rad): saturated
-    proportional, full lock toward the target past 90 degrees."""
-    prop = -jnp.clip(cp.rudder_gain * e, -cp.rudder_max, cp.rudder_max)
+def rudder_law(e, cp: ControllerParams, integral=0.0):
+    """Rudder (rad) for a heading error e = wrap(target - compass) (rad) and the error's
+    integral (rad s): saturated PI, full lock toward the target past 90 degrees."""
+    prop = -jnp.clip(cp.rudder_gain * e + cp.rudder_ki * integral, -cp.rudder_max, cp.rudder_max)
     lock = jnp.where(e >= 0.0, -cp.rudder_max, cp.rudder_max)
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
+
+
+def integrate_error(integral, e, cp: ControllerParams, dt, active):
+    """The error's integral after this tick (rad s), with anti-windup: it grows only while
+    ``active`` (compass and site), within +-90 degrees, and while the PI command it gives
+    stays inside the rudder's limits (conditional integration)."""
+    grown = integral + e * dt
+    inside = jnp.abs(cp.rudder_gain * e + cp.rudder_ki * grown) <= cp.rudder_max
+    return jnp.where(active & (jnp.abs(e) <= 0.5 * jnp.pi) & inside, grown, integral)
 
 
 FIT = ("fit_n", "fit_t", "fit_tt", "fit_p", "fit_tp")
@@ -218,8 +305,13 @@ def _fitted_speed(n, st, stt, sp, stp, p, age, dt):
     return jnp.where(den > 0.0, (n * stp - st * sp) / jnp.where(den > 0.0, den, 1.0), two_point)
 
 
-def _sail_search(cs: ControllerState, fix, gx, gy, east, north, on_course, restart, cp, dt):
-    """Advance the sail search by one tick. Returns the updated search fields as a dict."""
+def _sail_search(
+    cs: ControllerState, fix, gx, gy, east, north, compass_ok, on_course, restart, keep, cp, dt
+):
+    """Advance the sail search by one tick. Returns the updated search fields as a dict.
+
+    ``keep``: at a restart, the new target is close to the old one, so the trim is kept
+    and re-measured (REF) instead of waiting and sweeping again."""
     waiting = cs.phase == WAIT
     start = waiting & fix & on_course  # on course at last: the sweep begins at this fix
     trial_t = jnp.where(fix & ~waiting, cs.trial_t + dt, cs.trial_t)
@@ -246,13 +338,20 @@ def _sail_search(cs: ControllerState, fix, gx, gy, east, north, on_course, resta
     better = speed > cs.best_speed
     in_sweep, in_try = cs.phase == SWEEP, cs.phase == TRY
     sweep_idx = cs.sweep_idx + jnp.where(in_sweep, 1, 0)
-    keep = (in_sweep | in_try) & better  # the trial beats the best: it becomes the best
+    keep_best = (in_sweep | in_try) & better  # the trial beats the best: it becomes the best
     phase_next = jnp.where(
         in_sweep,
         jnp.where(sweep_idx >= cp.sweep_n, TRY, SWEEP),
         jnp.where(in_try & ~better, REF, TRY),
     )
     climb_dir = jnp.where(in_try & ~better, -cs.climb_dir, cs.climb_dir)
+    best_sheet = jnp.where(done & keep_best, held, cs.best_sheet)
+    # At a limit of the sheet, a climb outward would try the very same sheet again:
+    # climb the other way.
+    to_try = done & (phase_next == TRY)
+    reach = best_sheet + climb_dir * cp.climb_delta
+    outward = (reach > cp.sheet_max) | (reach < cp.sheet_min)
+    climb_dir = jnp.where(to_try & outward, -climb_dir, climb_dir)
     # A finished trial starts the next one at once, measuring from this fix; so does the
     # end of the wait.
     next_trial = done | start
@@ -261,18 +360,22 @@ def _sail_search(cs: ControllerState, fix, gx, gy, east, north, on_course, resta
         phase=jnp.where(start, SWEEP, jnp.where(done, phase_next, cs.phase)),
         sweep_idx=jnp.where(done & in_sweep, sweep_idx, cs.sweep_idx),
         climb_dir=jnp.where(done, climb_dir, cs.climb_dir),
-        best_sheet=jnp.where(done & keep, held, cs.best_sheet),
-        best_speed=jnp.where(done & (keep | (cs.phase == REF)), speed, cs.best_speed),
+        best_sheet=best_sheet,
+        best_speed=jnp.where(done & (keep_best | (cs.phase == REF)), speed, cs.best_speed),
         trial_t=jnp.where(next_trial, 0.0, trial_t),
         mark_x=jnp.where(next_trial, gx, mark_x),
         mark_y=jnp.where(next_trial, gy, mark_y),
         mark_age=jnp.where(next_trial, 0.0, mark_age),
         **{k: jnp.where(next_trial, f0, f) for k, f, f0 in zip(FIT, fit, FIT_START, strict=True)},
+        off_course_t=jnp.where(
+            compass_ok, jnp.where(on_course, 0.0, cs.off_course_t + dt), cs.off_course_t
+        ),
     )
     # A heading change restarts the search: wait for the boat to come on course, holding
-    # the trim it had (best_sheet is kept), then sweep.
+    # the trim it had (best_sheet is kept), then sweep; or, for a close new target,
+    # re-measure the trim at once.
     reset = dict(
-        phase=WAIT,
+        phase=jnp.where(keep, REF, WAIT),
         sweep_idx=0,
         climb_dir=1.0,
         best_sheet=cs.best_sheet,
@@ -282,6 +385,9 @@ def _sail_search(cs: ControllerState, fix, gx, gy, east, north, on_course, resta
         mark_y=gy,
         mark_age=0.0,
         **dict(zip(FIT, FIT_START, strict=True)),
+        # a heading change does not reset it: a boat its sail holds cannot turn onto the
+        # new heading either (and a stall check would otherwise reset it forever)
+        off_course_t=cs.off_course_t,
     )
     return {k: jnp.where(restart, reset[k], v).astype(v.dtype) for k, v in new.items()}
 
@@ -294,8 +400,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     fix = r.gps_ok
     gx, gy = r.gps_x, r.gps_y
 
-    # 1-2. Site lookup.
-    site = jnp.where(fix, nearest_site(gx, gy, lookup.points), cs.site)
+    # 1-2. Site lookup, with hysteresis.
+    site = jnp.where(fix, site_with_margin(gx, gy, lookup.points, cs.site, cp.site_margin), cs.site)
     site_changed = site != cs.site
     at = jnp.maximum(site, 0)
     count = lookup.counts[at]
@@ -312,7 +418,17 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     along = dx * lookup.east[old_at, cs.heading_idx] + dy * lookup.north[old_at, cs.heading_idx]
     dist = jnp.sqrt(dx * dx + dy * dy)
     missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
-    switched = due & missed & ~site_changed
+    # stall check: during the grace period, every stall_window of GPS time, a boat on its
+    # heading (by the compass) that moved less than stall_speed * stall_window has
+    # stalled on it (in irons): next heading. Off its heading it is still turning.
+    old_target = lookup.headings[old_at, cs.heading_idx]
+    on_old = r.compass_ok & (jnp.abs(wrap_pi(old_target - r.compass)) <= cp.sail_on_course)
+    stall_t = jnp.where(fix, cs.stall_t + dt, cs.stall_t)
+    stall_due = fix & (cs.check_t < 0.0) & (stall_t >= cp.stall_window)
+    sx, sy = gx - cs.stall_x, gy - cs.stall_y
+    reach = cp.stall_speed * cp.stall_window
+    stalled = (sx * sx + sy * sy < reach * reach) & on_old
+    switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
     heading_idx = jnp.where(
         site_changed, 0, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
     ).astype(jnp.int32)
@@ -322,6 +438,10 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     move_check = restart | grace_over | due
     check_x = jnp.where(move_check, gx, cs.check_x)
     check_y = jnp.where(move_check, gy, cs.check_y)
+    move_stall = restart | stall_due
+    stall_t = jnp.where(move_stall, 0.0, stall_t)
+    stall_x = jnp.where(move_stall, gx, cs.stall_x)
+    stall_y = jnp.where(move_stall, gy, cs.stall_y)
 
     # 4. Sail search toward the (possibly new) target.
     target = jnp.where(site >= 0, lookup.headings[at, heading_idx], 0.0).astype(gx.dtype)
@@ -329,12 +449,16 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     on_course = r.compass_ok & (jnp.abs(error) <= cp.sail_on_course)
     east = lookup.east[at, heading_idx]
     north = lookup.north[at, heading_idx]
-    search = _sail_search(cs, fix, gx, gy, east, north, on_course, restart, cp, dt)
-
-    # 5. Rudder.
-    rudder = jnp.where(r.compass_ok & (site >= 0), rudder_law(error, cp), cs.rudder).astype(
-        cs.rudder.dtype
+    keep = (cs.site >= 0) & (jnp.abs(wrap_pi(target - old_target)) < cp.sail_keep)
+    search = _sail_search(
+        cs, fix, gx, gy, east, north, r.compass_ok, on_course, restart, keep, cp, dt
     )
+
+    # 5. Rudder: PI on the heading error; the integral restarts with the heading.
+    steering = r.compass_ok & (site >= 0)
+    integral = jnp.where(restart, 0.0, cs.rudder_i)
+    integral = integrate_error(integral, error, cp, dt, steering).astype(cs.rudder_i.dtype)
+    rudder = jnp.where(steering, rudder_law(error, cp, integral), cs.rudder).astype(cs.rudder.dtype)
 
     new = cs._replace(
         site=site.astype(jnp.int32),
@@ -343,6 +467,10 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         check_x=check_x,
         check_y=check_y,
         rudder=rudder,
+        stall_t=stall_t.astype(cs.stall_t.dtype),
+        stall_x=stall_x,
+        stall_y=stall_y,
+        rudder_i=integral,
         **search,
     )
     out = ControllerOutput(

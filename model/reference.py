@@ -122,11 +122,21 @@ def controller_init(cp):
         "check_x": 0.0,
         "check_y": 0.0,
         "rudder": 0.0,
+        "off_course_t": 0.0,
+        "stall_t": 0.0,
+        "stall_x": 0.0,
+        "stall_y": 0.0,
+        "rudder_i": 0.0,
     }
 
 
 def held_sheet(c, cp):
     """Sheet held in the current phase of the search."""
+    if c["off_course_t"] >= cp["unpin_after"]:
+        # pinned off course: step through the sweep's sheets, one per trial period
+        period = cp["sail_settle"] + cp["sail_dwell"]
+        k = math.floor((c["off_course_t"] - cp["unpin_after"]) / period) % cp["sweep_n"]
+        return cp["sheet_min"] + (cp["sheet_max"] - cp["sheet_min"]) / (cp["sweep_n"] - 1) * k
     if c["phase"] == SWEEP:
         return (
             cp["sheet_min"]
@@ -157,10 +167,11 @@ def _fitted_speed(c, p, dt):
     return p / max(c["mark_age"], dt)
 
 
-def _restart_search(c, gx, gy):
-    # best_sheet is kept: it is the trim held while the boat turns onto the new heading.
+def _restart_search(c, gx, gy, keep_trim):
+    # best_sheet is kept: it is the trim held while the boat turns onto the new heading
+    # (or, for a close new heading, re-measured at once).
     c.update(
-        phase=WAIT,
+        phase=REF if keep_trim else WAIT,
         sweep_idx=0,
         climb_dir=1.0,
         best_speed=-math.inf,
@@ -179,26 +190,48 @@ def controller_step(c, r, table, cp, dt):
     gx, gy = r["gps_x"], r["gps_y"]
     points, headings = table["points"], table["headings"]
 
-    # Site: nearest reference point (first one on ties).
+    # Site: nearest reference point (first one on ties), kept unless the nearest is more
+    # than site_margin nearer than the current one.
     old_site = c["site"]
     site = old_site
     if fix:
-        best = math.inf
+        best, nearest = math.inf, -1
         for i, (px, py) in enumerate(points):
             d2 = (px - gx) ** 2 + (py - gy) ** 2
             if d2 < best:
-                best, site = d2, i
+                best, nearest = d2, i
+        if old_site < 0:
+            site = nearest
+        else:
+            px, py = points[old_site]
+            here = math.sqrt((px - gx) ** 2 + (py - gy) ** 2)
+            if math.sqrt(best) + cp["site_margin"] < here:
+                site = nearest
     site_changed = site != old_site
+    c_heading_before = c["heading_idx"]
 
     # Course check of the heading held so far.
     switched = False
     grace_over = due = False
+    stall_due = False
     if fix:
         prev = c["check_t"]
         c["check_t"] = prev + dt
         grace_over = prev < 0.0 <= c["check_t"]
         due = c["check_t"] >= cp["check_window"]
-        if due and not site_changed:
+        c["stall_t"] += dt
+        stall_due = prev < 0.0 and c["stall_t"] >= cp["stall_window"]
+        on_old = False
+        if stall_due and not site_changed and r["compass_ok"]:
+            old_heading = headings[old_site][c["heading_idx"]]
+            on_old = abs(_wrap(old_heading - r["compass"])) <= cp["sail_on_course"]
+        if stall_due and not site_changed and on_old:
+            # stalled on its heading: moved less than stall_speed over the window
+            sx, sy = gx - c["stall_x"], gy - c["stall_y"]
+            limit = cp["stall_speed"] * cp["stall_window"]
+            if sx * sx + sy * sy < limit * limit:
+                switched = True
+        if due and not site_changed and not switched:
             # course over ground within check_tol of the heading? (no movement: a miss)
             dx, dy = gx - c["check_x"], gy - c["check_y"]
             dist = math.hypot(dx, dy)
@@ -219,6 +252,9 @@ def controller_step(c, r, table, cp, dt):
         c["check_t"] = 0.0
     if restart or grace_over or due:
         c["check_x"], c["check_y"] = gx, gy
+    if restart or stall_due:
+        c["stall_t"], c["stall_x"], c["stall_y"] = 0.0, gx, gy
+    old_target = headings[old_site][c_heading_before] if old_site >= 0 else None
     c["site"] = site
 
     target = headings[site][c["heading_idx"]] if site >= 0 else 0.0
@@ -226,9 +262,11 @@ def controller_step(c, r, table, cp, dt):
 
     # Sail search.
     if restart:
-        _restart_search(c, gx, gy)
+        keep_trim = old_target is not None and abs(_wrap(target - old_target)) < cp["sail_keep"]
+        _restart_search(c, gx, gy, keep_trim)
     else:
         c["mark_age"] += dt
+        off_before = c["off_course_t"]  # the trial that ends here was held with this
         if c["phase"] == WAIT:
             if fix and r["compass_ok"] and abs(error) <= cp["sail_on_course"]:
                 c["phase"] = SWEEP
@@ -249,7 +287,7 @@ def controller_step(c, r, table, cp, dt):
                 _mark(c, gx, gy)
             if c["trial_t"] >= cp["sail_settle"] + cp["sail_dwell"]:
                 speed = _fitted_speed(c, p, dt)
-                sheet = held_sheet(c, cp)
+                sheet = held_sheet({**c, "off_course_t": off_before}, cp)
                 if c["phase"] == SWEEP:
                     if speed > c["best_speed"]:
                         c["best_sheet"], c["best_speed"] = sheet, speed
@@ -265,15 +303,31 @@ def controller_step(c, r, table, cp, dt):
                 else:  # REF: refresh the best's speed, then try again
                     c["best_speed"] = speed
                     c["phase"] = TRY
+                if c["phase"] == TRY:
+                    # at a limit of the sheet an outward step would repeat the same sheet
+                    reach = c["best_sheet"] + c["climb_dir"] * cp["climb_delta"]
+                    if reach > cp["sheet_max"] or reach < cp["sheet_min"]:
+                        c["climb_dir"] = -c["climb_dir"]
                 c["trial_t"] = 0.0
                 _mark(c, gx, gy)
 
-    # Rudder.
+    if not restart and r["compass_ok"]:  # time off course; held while the compass is out
+        on = abs(error) <= cp["sail_on_course"]
+        c["off_course_t"] = 0.0 if on else c["off_course_t"] + dt
+
+    # Rudder: PI, the integral restarting with the heading and growing only while the
+    # command it gives stays within the rudder's limits (anti-windup).
+    if restart:
+        c["rudder_i"] = 0.0
     if r["compass_ok"] and site >= 0:
         if abs(error) > 0.5 * math.pi:
             rudder = -cp["rudder_max"] if error >= 0.0 else cp["rudder_max"]
         else:
-            rudder = -min(max(cp["rudder_gain"] * error, -cp["rudder_max"]), cp["rudder_max"])
+            grown = c["rudder_i"] + error * dt
+            if abs(cp["rudder_gain"] * error + cp["rudder_ki"] * grown) <= cp["rudder_max"]:
+                c["rudder_i"] = grown
+            u = cp["rudder_gain"] * error + cp["rudder_ki"] * c["rudder_i"]
+            rudder = -min(max(u, -cp["rudder_max"]), cp["rudder_max"])
         c["rudder"] = rudder
 
     out = {

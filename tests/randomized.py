@@ -77,6 +77,12 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         check_grace=f(whole(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 150.0)))),
         check_window=f(whole(u(5.0, 60.0))),
         check_tol=f(u(0.2, 1.0)),
+        site_margin=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 200.0))),
+        unpin_after=f(np.where(u(0, 1) < 0.2, np.inf, whole(u(0.0, 40.0)))),
+        stall_window=f(whole(u(5.0, 40.0), 1.0)),
+        stall_speed=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 3.0))),
+        sail_keep=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 1.5))),
+        rudder_ki=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 0.5))),
     )
 
     home = lookup.points[rng.integers(0, n_sites, n)]
@@ -155,6 +161,18 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         check_x=f(x + rng.normal(0, 50, n)),
         check_y=f(y + rng.normal(0, 50, n)),
         rudder=f(u(-1.0, 1.0)),
+        # near the unpinning time, so that the first step of the sheet is taken
+        off_course_t=f(
+            np.where(
+                (u(0, 1) < 0.5) & np.isfinite(cp.unpin_after),
+                _near(rng, n, np.where(np.isfinite(cp.unpin_after), cp.unpin_after, 0.0), dt, 1, 0),
+                u(0, 200),
+            ).clip(0.0)
+        ),
+        stall_t=f(_near(rng, n, cp.stall_window, dt, 0.5, u(0, 1) * cp.stall_window).clip(0.0)),
+        stall_x=f(x + rng.normal(0, 30, n)),
+        stall_y=f(y + rng.normal(0, 30, n)),
+        rudder_i=f(rng.normal(0, 0.5, n)),
     )
     state = SimState(
         boat=boat,

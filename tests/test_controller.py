@@ -10,6 +10,7 @@ import pytest
 
 from model.boat import BoatParams, BoatState
 from model.controller import (
+    REF,
     SWEEP,
     WAIT,
     ControllerParams,
@@ -83,8 +84,12 @@ def test_site_change_resets_heading_search_and_checkpoint():
     s, o = tick(states[-1], reading(990.0, 5.0), LOOKUP, CP, 1.0)  # into the cell of site 1
     assert int(s.site) == 1 and bool(o.site_changed) and bool(o.sweep_started)
     assert int(s.heading_idx) == 0 and float(o.target) == pytest.approx(math.pi / 2)
-    assert int(s.phase) == WAIT and float(s.best_speed) == -math.inf
+    # the new target is the old one (pi/2): the trim is kept and re-measured at once
+    assert int(s.phase) == REF and float(s.best_speed) == -math.inf
     assert float(s.check_t) == -10.0 and (float(s.check_x), float(s.check_y)) == (990.0, 5.0)
+    # without keeping the trim, the search waits for the boat and sweeps again
+    s, _ = tick(states[-1], reading(990.0, 5.0), LOOKUP, CP._replace(sail_keep=F(0.0)), 1.0)
+    assert int(s.phase) == WAIT
 
 
 def test_gps_outage_pauses_site_course_check_and_sail_timers():

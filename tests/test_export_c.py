@@ -49,9 +49,25 @@ void sv_run(int n, const float *gx, const float *gy, const int *gok, const float
 """
 
 
-@pytest.fixture(scope="module")
-def brest():
-    return compile_mission(load_mission(BREST))
+# Controller settings the equality is proven for: the defaults, and one with every
+# getting-out-of-trouble mechanism busy (no hysteresis, so sites change often; a stall
+# threshold that the traces' slow boats trip; an early unpinning; the integral rudder).
+SETTINGS = {
+    "defaults": {},
+    "active": dict(
+        site_margin=0.0, stall_speed=3.0, unpin_after=10.0, sail_keep=0.6, rudder_ki=0.4
+    ),
+}
+
+
+@pytest.fixture(scope="module", params=list(SETTINGS))
+def brest(request):
+    import dataclasses
+
+    cm = compile_mission(load_mission(BREST))
+    m = cm.mission
+    m = dataclasses.replace(m, controller=m.controller._replace(**SETTINGS[request.param]))
+    return dataclasses.replace(cm, mission=m)
 
 
 @pytest.fixture(scope="module")
@@ -189,6 +205,6 @@ def test_c_controller_equals_jax_controller(library, brest):
         stats["site changes"] += int(np.sum(np.diff(got[0]) != 0))
         stats["heading switches"] += int(np.sum((np.diff(got[1]) != 0) & (np.diff(got[0]) == 0)))
     # the traces exercised what they should
-    assert stats["site changes"] > N_TRACES and stats["heading switches"] > N_TRACES // 2
+    assert stats["site changes"] > N_TRACES // 2 and stats["heading switches"] > N_TRACES // 2
     assert stats["gps outages"] > 0.01 * N_TRACES * N_TICKS
     assert (~cok).sum() > 0.01 * N_TRACES * N_TICKS

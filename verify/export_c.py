@@ -55,6 +55,7 @@ typedef struct {
     float mark_x, mark_y, mark_age;
     float fit_n, fit_t, fit_tt, fit_p, fit_tp;
     float check_t, check_x, check_y, rudder;
+    float off_course_t, stall_t, stall_x, stall_y, rudder_i;
 } sv_state;
 
 enum { SV_WAIT = 0, SV_SWEEP = 1, SV_TRY = 2, SV_REF = 3, SV_NO_SITE = -1 };
@@ -90,6 +91,12 @@ static float clampf(float x, float lo, float hi)
 static float sheet_command(const sv_state *s)
 {
     float step = (SV_SHEET_MAX - SV_SHEET_MIN) / (float)(SV_SWEEP_N - 1);
+    if (s->off_course_t >= SV_UNPIN_AFTER) {
+        /* pinned off course: step through the sweep's sheets, one per trial period */
+        const float period = SV_SAIL_SETTLE + SV_SAIL_DWELL;
+        const int32_t k = (int32_t)floorf((s->off_course_t - SV_UNPIN_AFTER) / period);
+        return SV_SHEET_MIN + step * (float)(k % SV_SWEEP_N);
+    }
     if (s->phase == SV_SWEEP) {
         return SV_SHEET_MIN + step * (float)s->sweep_idx;
     }
@@ -99,12 +106,12 @@ static float sheet_command(const sv_state *s)
     return s->best_sheet;
 }
 
-static float rudder_law(float e)
+static float rudder_law(float e, float integral)
 {
     if (fabsf(e) > SV_HALF_PI) {
         return e >= 0.0f ? -SV_RUDDER_MAX : SV_RUDDER_MAX;
     }
-    return -clampf(SV_RUDDER_GAIN * e, -SV_RUDDER_MAX, SV_RUDDER_MAX);
+    return -clampf(SV_RUDDER_GAIN * e + SV_RUDDER_KI * integral, -SV_RUDDER_MAX, SV_RUDDER_MAX);
 }
 
 static void mark(sv_state *s, float gx, float gy)
@@ -134,21 +141,36 @@ void sv_init(sv_state *s)
     s->check_x = 0.0f;
     s->check_y = 0.0f;
     s->rudder = 0.0f;
+    s->off_course_t = 0.0f;
+    s->stall_t = 0.0f;
+    s->stall_x = 0.0f;
+    s->stall_y = 0.0f;
+    s->rudder_i = 0.0f;
 }
 
-static int32_t nearest_site(float x, float y)
+static float site_d2(int32_t i, float x, float y)
+{
+    float dx = sv_points[i][0] - x, dy = sv_points[i][1] - y;
+    return dx * dx + dy * dy;
+}
+
+/* the nearest site, but the current one is kept unless the nearest is SV_SITE_MARGIN
+ * metres nearer (no chatter along a cell edge) */
+static int32_t site_with_margin(float x, float y, int32_t current)
 {
     int32_t best = 0;
     float best_d2 = INFINITY;
     for (int32_t i = 0; i < SV_N_SITES; ++i) {
-        float dx = sv_points[i][0] - x, dy = sv_points[i][1] - y;
-        float d2 = dx * dx + dy * dy;
+        float d2 = site_d2(i, x, y);
         if (d2 < best_d2) {
             best_d2 = d2;
             best = i;
         }
     }
-    return best;
+    if (current < 0) {
+        return best;
+    }
+    return sqrtf(best_d2) + SV_SITE_MARGIN < sqrtf(site_d2(current, x, y)) ? best : current;
 }
 
 void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
@@ -158,7 +180,7 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const float gx = in->gps_x, gy = in->gps_y;
 
     /* 1-2. Site: the nearest reference point to the fix. */
-    const int32_t site = fix ? nearest_site(gx, gy) : c.site;
+    const int32_t site = fix ? site_with_margin(gx, gy, c.site) : c.site;
     const int site_changed = site != c.site;
     const int32_t at = site > 0 ? site : 0;
 
@@ -171,7 +193,16 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const float along = dx * sv_east[old_at][c.heading_idx] + dy * sv_north[old_at][c.heading_idx];
     const float dist = sqrtf(dx * dx + dy * dy);
     const int missed = along < dist * SV_CHECK_COS_TOL || dist == 0.0f;
-    const int switched = due && missed && !site_changed;
+    /* stall check during the grace period */
+    float stall_t = fix ? c.stall_t + dt : c.stall_t;
+    const int stall_due = fix && c.check_t < 0.0f && stall_t >= SV_STALL_WINDOW;
+    const float sx = gx - c.stall_x, sy = gy - c.stall_y;
+    const float reach = SV_STALL_SPEED * SV_STALL_WINDOW;
+    const float old_target = sv_headings[old_at][c.heading_idx];
+    const float old_error = wrap_pi(old_target - in->compass);
+    const int on_old = in->compass_ok != 0 && fabsf(old_error) <= SV_SAIL_ON_COURSE;
+    const int stalled = sx * sx + sy * sy < reach * reach && on_old;
+    const int switched = ((due && missed) || (stall_due && stalled)) && !site_changed;
     int32_t heading_idx = c.heading_idx;
     if (site_changed) {
         heading_idx = 0;
@@ -191,15 +222,22 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         s->check_x = gx;
         s->check_y = gy;
     }
+    s->stall_t = (restart || stall_due) ? 0.0f : stall_t;
+    if (restart || stall_due) {
+        s->stall_x = gx;
+        s->stall_y = gy;
+    }
 
     /* 4. Sail search toward the (possibly new) target. */
     const float target = site >= 0 ? sv_headings[at][heading_idx] : 0.0f;
     const float error = wrap_pi(target - in->compass);
     const int on_course = in->compass_ok != 0 && fabsf(error) <= SV_SAIL_ON_COURSE;
     const float east = sv_east[at][heading_idx], north = sv_north[at][heading_idx];
+    const int keep = c.site >= 0 && fabsf(wrap_pi(target - old_target)) < SV_SAIL_KEEP;
     if (restart) {
-        /* wait for the boat to come on course, holding its trim (best_sheet kept) */
-        s->phase = SV_WAIT;
+        /* wait for the boat to come on course, holding its trim (best_sheet kept), or
+         * re-measure the trim at once when the new target is close to the old one */
+        s->phase = keep ? SV_REF : SV_WAIT; /* off_course_t carries on */
         s->sweep_idx = 0;
         s->climb_dir = 1.0f;
         s->best_speed = -INFINITY;
@@ -208,6 +246,9 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     } else {
         const int waiting = c.phase == SV_WAIT;
         const int take = fix && !waiting;
+        if (in->compass_ok) { /* time off course; held while the compass is out */
+            s->off_course_t = on_course ? 0.0f : c.off_course_t + dt;
+        }
         float mark_age = c.mark_age + dt;
         const float p = (gx - c.mark_x) * east + (gy - c.mark_y) * north;
         const float trial_t = take ? c.trial_t + dt : c.trial_t;
@@ -261,15 +302,29 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
                 s->best_speed = speed;
                 s->phase = SV_TRY;
             }
+            if (s->phase == SV_TRY) {
+                /* at a limit of the sheet, climb the other way */
+                const float reach_sheet = s->best_sheet + s->climb_dir * SV_CLIMB_DELTA;
+                if (reach_sheet > SV_SHEET_MAX || reach_sheet < SV_SHEET_MIN) {
+                    s->climb_dir = -s->climb_dir;
+                }
+            }
             s->trial_t = 0.0f;
             mark(s, gx, gy); /* the next trial measures from this fix */
         }
     }
 
-    /* 5. Rudder; held without a compass. */
+    /* 5. Rudder: PI with conditional integration; held without a compass. */
+    float integral = restart ? 0.0f : c.rudder_i;
     if (in->compass_ok && site >= 0) {
-        s->rudder = rudder_law(error);
+        const float grown = integral + error * dt;
+        if (fabsf(error) <= SV_HALF_PI
+            && fabsf(SV_RUDDER_GAIN * error + SV_RUDDER_KI * grown) <= SV_RUDDER_MAX) {
+            integral = grown;
+        }
+        s->rudder = rudder_law(error, integral);
     }
+    s->rudder_i = integral;
     out->rudder = s->rudder;
     out->sheet = sheet_command(s);
     out->target = target;
@@ -318,6 +373,12 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_CHECK_GRACE {_f(cp.check_grace)}",
         f"#define SV_CHECK_WINDOW {_f(cp.check_window)}",
         f"#define SV_CHECK_COS_TOL {_f(cos_tol)}",
+        f"#define SV_SITE_MARGIN {_f(cp.site_margin)}",
+        f"#define SV_UNPIN_AFTER {_f(cp.unpin_after)}",
+        f"#define SV_STALL_WINDOW {_f(cp.stall_window)}",
+        f"#define SV_STALL_SPEED {_f(cp.stall_speed)}",
+        f"#define SV_SAIL_KEEP {_f(cp.sail_keep)}",
+        f"#define SV_RUDDER_KI {_f(cp.rudder_ki)}",
         "",
         "/* reference points (m) of the sites, in order */",
         f"static const float sv_points[SV_N_SITES][2] = {{\n{rows(pts)}\n}};",

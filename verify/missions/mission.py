@@ -52,7 +52,14 @@ CONTROLLER_KEYS = {
     "check_grace_s": ("check_grace", _same, dict(min=0.0)),
     "check_window_s": ("check_window", _same, dict(min=0.0, min_open=True)),
     "check_tol_deg": ("check_tol", _deg, dict(min=0.0, min_open=True, max=180.0)),
+    "site_margin_m": ("site_margin", _same, dict(min=0.0)),
+    "unpin_after_s": ("unpin_after", _same, dict(min=0.0)),
+    "stall_window_s": ("stall_window", _same, dict(min=0.0, min_open=True)),
+    "stall_speed_mps": ("stall_speed", _same, dict(min=0.0)),
+    "sail_keep_deg": ("sail_keep", _deg, dict(min=0.0, max=180.0)),
+    "rudder_ki": ("rudder_ki", _same, dict(min=0.0)),
 }
+PRESETS = ("sailverify", "paper")
 # Boat parameters p1..p11 and their bounds (friction and wave torque may be 0).
 BOAT_BOUNDS = {f"p{i}": dict(min=0.0) for i in range(1, 12)}
 for _k in ("p4", "p5", "p9", "p10"):
@@ -280,7 +287,13 @@ def load_mission(path) -> Mission:
 
 
 def _controller(t: Table) -> ControllerParams:
+    """The [controller] table: a preset ("sailverify", the default, or "paper": the paper's
+    literal controller, see `model.controller.PAPER`), then the settings it names."""
+    from model.controller import PAPER
+
     defaults, values = ControllerParams(), {}
+    if t.string("preset", default="sailverify", choices=PRESETS) == "paper":
+        defaults = defaults._replace(**PAPER)
     for key, (param, conv, bounds) in CONTROLLER_KEYS.items():
         if bounds is None:  # sweep_n
             v = t.integer(key, min=2, max=1000)

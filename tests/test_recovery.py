@@ -1,0 +1,146 @@
+"""The controller gets itself out of trouble, without waves: the pinned-downwind deadlock,
+a stall inside the no-go zone, and GPS noise along a cell edge. Each case is run with the
+paper's literal controller (`preset = "paper"`), which must show the trouble, and with the
+defaults, which must get out of it; the tracks come from `replay` (every step)."""
+
+import numpy as np
+import pytest
+from campaign_files import purpose_built, write_mission
+
+from verify.engine.campaign import load_campaign
+from verify.engine.results import read_scenarios
+from verify.engine.runner import replay_scenario, run_campaign
+
+PRESETS = ["paper", "sailverify"]
+
+
+def _run(folder, preset, start_heading=None, extra_campaign="", sites=None, **kw):
+    c = purpose_built(folder, f"recovery {preset}", area="0.0, 0.0, 3000.0, 3000.0", **kw)
+    if sites is not None:  # other sites than one at the start
+        write_mission(
+            folder,
+            f"recovery {preset}",
+            start=kw["start"],
+            target=kw["target"],
+            sites=sites,
+            start_heading=kw["headings"][0],
+            area="0.0, 0.0, 3000.0, 3000.0",
+        )
+    m = folder / "mission.toml"
+    text = m.read_text()
+    if start_heading is not None:
+        text = text.replace(
+            f"heading_deg = {float(kw['headings'][0])}", f"heading_deg = {float(start_heading)}"
+        )
+    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n')
+    c.write_text(c.read_text() + "\n[waves]\np11 = 0.0\n" + extra_campaign)
+    run_campaign(load_campaign(c), folder / "out", quiet=True)
+    rows = read_scenarios(folder / "out")
+    _, _, trace, _, _ = replay_scenario(folder / "out", 0)
+    return rows, trace
+
+
+def _bearing_gap(h, target):
+    return np.abs((np.asarray(h) - target + 180.0) % 360.0 - 180.0)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_the_pinned_downwind_deadlock_recovers(preset, tmp_path):
+    """Wind from 90 at 0.3 m/s, headings [70, 10], start heading 0 (the issue's case): the
+    boat stalls toward 70, spins to 270 and, with the sheet tight, its sail holds it there
+    against the rudder. The paper's controller stays pinned for the hour; ours steps the
+    sheet until the rudder wins, then sails 10 (outside the no-go zone) and makes way."""
+    rows, tr = _run(
+        tmp_path,
+        preset,
+        start=(1500, 300),
+        target=(2900, 2900),
+        headings=(70, 10),
+        wind_from=90,
+        horizon=3000.0,
+        n=2,
+        start_heading=0.0,
+    )
+    on_10 = (_bearing_gap(tr["heading_deg"], 10.0) < 15.0) & (tr["speed_mps"] > 0.3)
+    if preset == "paper":
+        late = tr[tr["t_s"] > 1500]
+        assert np.median(_bearing_gap(late["heading_deg"], 270.0)) < 20.0  # pinned downwind
+        assert on_10.mean() < 0.05 and rows["heading_switches"].iloc[0] > 10
+    else:
+        # a long stretch on heading 10 at speed, carrying the boat north
+        assert on_10.sum() * 0.1 > 600.0, on_10.sum()
+        assert tr["y_m"].max() - tr["y_m"].iloc[0] > 1500.0
+        assert rows["heading_switches"].iloc[0] <= 3
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_a_stall_inside_the_no_go_zone_is_given_up_quickly(preset, tmp_path):
+    """Wind from 0, headings [10, 60], start heading 60: the boat gathers way, turns to
+    its first heading, inside the no-go zone (22 deg), and stalls there. The stall check
+    gives it up within 2 stall windows (60 s) of GPS time; the paper's course check only
+    after the grace period and window (150 s)."""
+    rows, tr = _run(
+        tmp_path,
+        preset,
+        start=(1500, 300),
+        target=(2900, 2900),
+        headings=(10, 60),
+        wind_from=0,
+        horizon=900.0,
+        n=2,
+        start_heading=60.0,
+    )
+    first = tr["t_s"][tr["heading_idx"] == 1].min()
+    if preset == "paper":
+        assert first >= 150.0
+    else:
+        assert first <= 60.5, first
+        # and the boat then makes way on the sailable heading
+        after = tr[tr["t_s"] > first + 120]
+        assert (after["speed_mps"] > 0.3).mean() > 0.5
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_gps_noise_along_a_cell_edge_does_not_flip_the_site(preset, tmp_path):
+    """Two sites 200 m apart north-south, both steering east, the boat starting on the
+    edge between them; 3 m of GPS noise. The paper's nearest-site rule flips at nearly
+    GPS fix; with the 15 m margin the site changes a handful of times at most."""
+    rows, _ = _run(
+        tmp_path,
+        preset,
+        start=(300, 1600),
+        target=(2900, 2900),
+        headings=(90, 60),
+        wind_from=0,
+        horizon=900.0,
+        n=4,
+        sites=[("south", (300, 1500), (90, 60)), ("north", (300, 1700), (90, 120))],
+        extra_campaign="\n[gps]\nsigma_m = 3.0\n",
+    )
+    changes = rows["site_changes"]
+    if preset == "paper":
+        assert changes.min() > 40
+    else:
+        assert changes.max() <= 5, list(changes)
+
+
+def _benchmark(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("off_deg, sheet_deg", [(0.0, 60.0), (0.0, 45.0), (90.0, 60.0)])
+def test_the_integral_rudder_removes_the_steady_heading_error(off_deg, sheet_deg):
+    """With the sheet eased the sail's torque leaves a proportional rudder 2 to 8 deg off
+    its target (benchmarks/rudder_integral.py prints the whole table); ki = 0.3 removes
+    it, and with ki = 0 the rudder is exactly the paper's proportional one."""
+    steady = _benchmark("rudder_integral").steady_error
+    p = steady(off_deg, sheet_deg, 0.0, 0.3)
+    i = steady(off_deg, sheet_deg, 0.3, 0.3)
+    assert abs(p) > 2.0 and abs(i) < 0.2, (p, i)
