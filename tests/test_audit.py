@@ -1,7 +1,9 @@
 """The audit: seeded defects are found and named, a sound mission passes."""
 
 import json
+from pathlib import Path
 
+import pytest
 from campaign_files import write_mission
 from clirun import run_cli
 
@@ -27,11 +29,14 @@ def mission(folder, sites, land=True, start=(500, 1300), target=(3500, 1300)):
 
 
 # Three cells in a row from west to east; each sends the boat east or, when the wind
-# comes from the east, tacks 30 degrees either side of it.
+# comes from the east, tacks 30 degrees either side of it; a flank cell along the shore
+# sends boats that come near it back south.
 SOUND = [
     ("west", (500, 1300), (90, 60, 120)),
     ("middle", (1800, 1300), (90, 120, 60)),
     ("east", (3300, 1300), (90, 60, 120)),
+    ("shore flank", (1500, 2200), (150, 120, 180)),
+    ("east flank", (3300, 2200), (180, 210, 150)),
 ]
 
 
@@ -89,11 +94,50 @@ def test_wind_sweep_runs_the_engine_for_every_direction(tmp_path, capsys):
     path = mission(tmp_path, SOUND, land=False)
     code, out, err = run_cli(["audit", path, "--wind-step", "30", "--out", tmp_path / "a"], capsys)
     result = json.loads((tmp_path / "a" / "audit.json").read_text())
-    assert len(result["sweep"]) == 12 * 3
+    # every wind on the grid, 3 speeds, from 4 start headings (the mission's is 90)
+    assert len(result["sweep"]) == 12 * 3 * 4
     assert {r["wind_from_deg"] for r in result["sweep"]} == set(range(0, 360, 30))
+    assert {r["start_heading_deg"] for r in result["sweep"]} == {0.0, 90.0, 180.0, 270.0}
+    assert all(bool(r["cause"]) == (r["outcome"] != "reached") for r in result["sweep"])
+    print(result["sweep_summary"])
     assert "deterministic runs reach the target" in out
     assert (tmp_path / "a" / "audit_wind_rose.png").is_file()
-    assert code == (0 if result["sweep_summary"]["reached"] == 36 else 1)
+    sw = result["sweep_summary"]
+    assert sw["runs"] == 144 and sw["speeds_mps"] == [0.25, 0.35, 0.45]
+    assert "wind sweep speeds: 0.25, 0.35, 0.45 m/s (defaults" in out
+    # head-to-wind starts stay in irons (no waves) and are excused, nothing else is
+    excused = [r for r in result["sweep"] if r["excused"]]
+    assert excused and all(r["cause"] == "in_irons" for r in excused)
+    assert code == (0 if sw["reached"] == sw["runs"] else 1)
+
+
+def test_sweep_speeds_come_from_the_campaign_and_are_named(tmp_path, capsys):
+    path = mission(tmp_path, SOUND, land=False)
+    (tmp_path / "c.toml").write_text(
+        '[campaign]\nname = "c"\nmission = "mission.toml"\nscenarios = 4\nseed = 1\n'
+        "horizon_s = 600.0\ndt_s = 0.1\nchunk_size = 64\nrecord_every_s = 5.0\n"
+        "[wind]\nfrom_deg = [0.0, 360.0]\nspeed_mps = [0.1, 0.2]\n"
+    )
+    args = ["audit", path, "--wind-step", "90", "--campaign", tmp_path / "c.toml"]
+    code, out, err = run_cli([*args, "--out", tmp_path / "a"], capsys)
+    result = json.loads((tmp_path / "a" / "audit.json").read_text())
+    assert result["sweep_summary"]["speeds_mps"] == pytest.approx([0.1, 0.15, 0.2])
+    assert f"wind sweep speeds: 0.1, 0.15, 0.2 m/s (campaign {tmp_path / 'c.toml'})" in out
+
+
+def test_the_first_versions_lake_fails_the_progress_check_where_its_boats_fail(tmp_path, capsys):
+    """The lake mission as the first version shipped it (tests/fixtures/lake_v1) passed
+    every static check, yet its campaign loses boats on the banks; followed from the
+    points where boats enter the cells, with 12 deg of steering error, heading 260 of
+    "south" reaches the south bank for north-westerly winds. (Most of the campaign's
+    failures are at the east bank, boats that start in irons and drift onto it: a
+    dynamic cause, which the sweep and the causes table name.)"""
+    fixture = Path(__file__).parent / "fixtures" / "lake_v1" / "mission.toml"
+    code, out, result, failing = _audit(fixture, tmp_path, capsys)
+    assert code == 1 and failing["progress"] == ["south"]
+    south = next(s for s in result["sites"] if s["name"] == "south")
+    reasons = [f["reason"] for f in south["progress_failures"]]
+    assert any("heading 260 +-12 reaches land" in r for r in reasons), reasons
 
 
 def test_bad_mission_is_exit_2(tmp_path, capsys):

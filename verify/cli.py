@@ -161,17 +161,31 @@ def mission_show(mission_file: Path, out: Path):
     help="Wind direction grid (deg).",
 )
 @click.option("--no-sweep", is_flag=True, help="Static checks only (no engine runs).")
-def audit_command(mission_file, out, wind_step, no_sweep):
+@click.option(
+    "--campaign",
+    "campaign_file",
+    type=click.Path(path_type=Path),
+    help="Take the sweep's wind speeds from this campaign.",
+)
+def audit_command(mission_file, out, wind_step, no_sweep, campaign_file):
     """Check a mission's heading assignment before deployment (exit 1 if anything fails)."""
     import json
 
-    from verify.analysis.audit import audit
+    from verify.analysis.audit import audit, sweep_speeds
     from verify.atomic import atomic_path
 
     if not no_sweep:
         _use_all_cores()
+    campaign = None
+    if campaign_file is not None:
+        from verify.engine.campaign import load_campaign
+
+        campaign = load_campaign(campaign_file)
     cm = _compiled(mission_file)
-    result = audit(cm, wind_step, sweep=not no_sweep)
+    speeds, source = sweep_speeds(campaign)
+    if not no_sweep:
+        click.echo(f"wind sweep speeds: {', '.join(f'{v:g}' for v in speeds)} m/s ({source})")
+    result = audit(cm, wind_step, speeds=speeds, sweep=not no_sweep)
     click.echo(
         f"audit of {cm.mission.name!r}: no-go half-angle "
         f"{result['no_go_half_angle_deg']:.1f} deg, start in {result['start_site']!r},"
@@ -202,12 +216,19 @@ def audit_command(mission_file, out, wind_step, no_sweep):
         sw = result["sweep_summary"]
         click.echo(
             f"wind sweep: {sw['reached']} of {sw['runs']} deterministic runs reach the target"
+            f" (from start headings {', '.join(f'{h:g}' for h in sw['start_headings_deg'])};"
+            f" {sw['excused_in_irons_at_start']} that start head to wind stay in irons, as any"
+            " boat without waves would, and are not held against the mission)"
         )
         if sw["failed_winds_deg"]:
             click.echo(
                 "  failing for winds from: "
                 + ", ".join(f"{w:g}" for w in sw["failed_winds_deg"])
                 + " deg"
+            )
+        if sw["causes"]:
+            click.echo(
+                "  causes: " + ", ".join(f"{c} {k}" for c, k in sorted(sw["causes"].items()))
             )
     path = (out or Path(".")) / "audit.json"
     with atomic_path(path) as tmp:

@@ -16,8 +16,9 @@ Checks (each per site, with the paper's remarks):
   heading, or a cycle) fails for that wind. Only cells on some route from the start count
   toward the verdict; the others are listed.
 * wind sweep: one deterministic run (no waves, no sensor noise) from the start for every
-  wind direction on the grid and a few wind speeds; the paper claims arrival "in any
-  given wind direction".
+  wind direction on the grid, a few wind speeds (a campaign's, with ``--campaign``) and
+  several start headings, each failure with its cause; the paper claims arrival "in any
+  given wind direction". Runs that start head to wind and stay in irons are excused.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from model.angles import deg_to_rad, rad_to_deg
 from verify.missions.mission import nearest_site
 
 LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
+# A boat holds its heading only to within a few degrees (the sail's torque against a
+# proportional rudder leaves up to 8 deg, waves more): headings are followed from the
+# entry points with this much error either way.
+STEERING_ERROR_DEG = 12.0
 
 
 def _angle_diff(a, b):
@@ -65,13 +70,21 @@ def _ray(point, bearing_deg, length):
     return LineString([point, (point[0] + length * math.sin(b), point[1] + length * math.cos(b))])
 
 
-def follow(cm, i: int, bearing: float):
-    """Where heading ``bearing`` leads from site i: (successor, exit distance, land distance).
+def _shore(cm):
+    """The land grown by the hull margin (what a heading must not reach), computed once."""
+    m = cm.mission
+    return None if m.land.is_empty else m.land.buffer(m.hull_margin_m)
+
+
+def follow(cm, i: int, bearing: float, origin=None, shore="compute"):
+    """Where heading ``bearing`` leads from site i's reference point (or from ``origin``,
+    a point of its cell): (successor, exit distance, land distance).
 
     successor is a site index, LAND (land within the hull margin before the cell's edge)
     or OUT (the cell's edge is the area's edge)."""
     m = cm.mission
-    p = cm.points[i]
+    p = cm.points[i] if origin is None else np.asarray(origin, float)
+    shore = _shore(cm) if isinstance(shore, str) else shore
     minx, miny, maxx, maxy = m.area.bounds
     ray = _ray(tuple(p), bearing, 2.0 * math.hypot(maxx - minx, maxy - miny))
     inside = ray.intersection(cm.cells[i])
@@ -85,8 +98,8 @@ def follow(cm, i: int, bearing: float):
         default=0.0,
     )
     land_d = math.inf
-    if not m.land.is_empty:
-        hit = ray.intersection(m.land.buffer(m.hull_margin_m))
+    if shore is not None:
+        hit = ray.intersection(shore)
         if not hit.is_empty:
             land_d = min(Point(p).distance(Point(c)) for c in shapely.get_coordinates(hit))
     if land_d <= exit_d:
@@ -98,15 +111,59 @@ def follow(cm, i: int, bearing: float):
     return int(nearest_site(cm.points, *beyond)), exit_d, land_d
 
 
-def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
-    """Geometry, sailability, obstacles and progress, per site."""
+def entry_points(cm, i: int, shore, spacing_m: float | None = None) -> np.ndarray:
+    """Points where boats enter cell i: along its edges with other cells (not the area's
+    edge), in water clear of the hull margin, 1 m inside the cell; [n, 2] (m)."""
     m = cm.mission
+    cell = cm.cells[i]
+    inner = cell.boundary.difference(m.area.boundary.buffer(1.0))
+    if inner.is_empty:
+        return np.zeros((0, 2))
+    spacing = spacing_m or max(4.0 * m.resolution_m, inner.length / 24.0)
+    pts = []
+    for line in getattr(inner, "geoms", [inner]):
+        n = max(1, int(line.length // spacing))
+        for k in range(n):
+            q = line.interpolate((k + 0.5) * line.length / n)
+            d = np.asarray(cm.points[i]) - np.array([q.x, q.y])
+            inside = np.array([q.x, q.y]) + d / max(np.hypot(*d), 1e-9)
+            if cell.covers(Point(inside)) and (shore is None or not shore.covers(Point(inside))):
+                pts.append(inside)
+    return np.array(pts).reshape(-1, 2)
+
+
+def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
+    """Geometry, sailability, obstacles and progress, per site.
+
+    Progress is checked from the reference point and from the points where boats enter
+    the cell: a boat that comes in at an edge and steers the cell's first sailable
+    heading, within ``STEERING_ERROR_DEG``, must not reach land before it leaves the cell
+    (leaving the area is left to the sweep: near the target's cell it is a near miss).
+    """
+    m = cm.mission
+    shore = _shore(cm)
     names = [s.name for s in m.sites]
     fine = np.arange(0.0, 360.0, 1.0)
     grid = np.arange(0.0, 360.0, wind_step_deg)
     target_cell = int(nearest_site(cm.points, *m.target))
     start_cell = int(nearest_site(cm.points, *m.start))
-    leads = [[follow(cm, i, h) for h in s.headings_deg] for i, s in enumerate(m.sites)]
+    leads = [[follow(cm, i, h, shore=shore) for h in s.headings_deg] for i, s in enumerate(m.sites)]
+    # from the entry points: for each site and heading, the entry points whose ray ends on
+    # land or at the area's edge inside the cell
+    edge_fail = []
+    for i, s in enumerate(m.sites):
+        pts = entry_points(cm, i, shore)
+        per_heading = []
+        for h in s.headings_deg:
+            bad = [
+                (p, what)
+                for p in pts
+                for err in (-STEERING_ERROR_DEG, 0.0, STEERING_ERROR_DEG)
+                for what in [follow(cm, i, h + err, origin=p, shore=shore)[0]]
+                if what == LAND
+            ]
+            per_heading.append(bad)
+        edge_fail.append(per_heading)
 
     def sailable(i, w):
         return [bool(_angle_diff(h, w) > no_go_deg) for h in m.sites[i].headings_deg]
@@ -150,6 +207,16 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
         ]
         fails = {}
         for w in grid:
+            ok = sailable(i, w)
+            k = ok.index(True) if True in ok else None
+            if k is not None and edge_fail[i][k]:
+                p, _ = edge_fail[i][k][0]
+                key = (
+                    f"entering at ({p[0]:.0f}, {p[1]:.0f}) m, heading {s.headings_deg[k]:g}"
+                    f" +-{STEERING_ERROR_DEG:g} reaches land inside the cell"
+                    f" ({len(edge_fail[i][k])} entry points)"
+                )
+                fails.setdefault(key, []).append(float(w))
             what, path = outcome(w, i)
             if what != "reaches the target":
                 key = (
@@ -195,16 +262,26 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
     }
 
 
-def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.0, dt=0.1):
-    """Deterministic engine runs from the start for each wind direction and speed."""
+DEFAULT_SPEEDS = (0.25, 0.35, 0.45)  # m/s: the shipped campaigns' range
+START_HEADINGS = (0.0, 90.0, 180.0, 270.0)  # compass bearings the sweep also starts from
+
+
+def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, dt=0.1):
+    """Deterministic engine runs from the start for each wind direction, wind speed and
+    start heading (the mission's and the four cardinal ones: a boat is put in the water
+    pointing anywhere, head to wind included). Each failed run carries its cause."""
     import jax
 
     from verify.engine import simulate as E
     from verify.engine.campaign import Campaign, _default_start_heading
+    from verify.engine.causes import classify
 
     m = cm.mission
     winds = np.arange(0.0, 360.0, wind_step_deg)
-    w, a = (x.ravel() for x in np.meshgrid(winds, np.asarray(speeds, float)))
+    headings = sorted({float(_default_start_heading(m)) % 360.0, *START_HEADINGS})
+    w, a, h = (
+        x.ravel() for x in np.meshgrid(winds, np.asarray(speeds, float), np.asarray(headings))
+    )
     n = len(w)
     zero, full = np.zeros(n), lambda v: np.full(n, float(v))  # noqa: E731
     cols = {
@@ -224,7 +301,7 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.
         "compass_dropout_rate_hz": zero,
         "compass_outage_mean_s": full(10.0),
         "start_offset_m": zero,
-        "start_heading_deg": full(_default_start_heading(m)),
+        "start_heading_deg": h,
         "start_x_m": full(m.start[0]),
         "start_y_m": full(m.start[1]),
     }
@@ -241,11 +318,17 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.
     end = jax.tree.map(lambda x: np.asarray(x)[:n], carry.sim.boat)
     names = [s.name for s in m.sites]
     end_site = nearest_site(cm.points, end.x, end.y)
+    outcome = np.array([E.OUTCOMES.get(int(o), "running") for o in rec.outcome])
+    cause = classify(
+        outcome, rec.irons_max, rec.pinned_max, rec.site_returns, rec.min_target, m.target_radius_m
+    )
     runs = [
         {
             "wind_from_deg": float(w[k]),
             "wind_speed_mps": float(a[k]),
-            "outcome": E.OUTCOMES.get(int(rec.outcome[k]), "running"),
+            "start_heading_deg": float(h[k]),
+            "outcome": str(outcome[k]),
+            "cause": str(cause[k]),
             "end_time_s": float(rec.end_step[k] * dt),
             "end_site": names[int(end_site[k])],
         }
@@ -254,7 +337,21 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.
     return runs
 
 
-def audit(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.0, sweep=True):
+def sweep_speeds(campaign=None) -> tuple[tuple[float, ...], str]:
+    """Wind speeds for the sweep and where they come from: the campaign's wind speed
+    (a fixed value, the ends and middle of a range, or the choices), else the defaults."""
+    if campaign is None:
+        return DEFAULT_SPEEDS, "defaults (give --campaign to use a campaign's)"
+    d = campaign.dists["wind_speed_mps"]
+    if d.kind == "uniform":
+        lo, hi = d.values
+        speeds = (lo, 0.5 * (lo + hi), hi)
+    else:
+        speeds = tuple(sorted(set(d.values)))
+    return tuple(float(v) for v in speeds), f"campaign {campaign.path}"
+
+
+def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, sweep=True):
     """All checks; returns the audit as a JSON-ready dict with an overall verdict."""
     from model.polar import no_go_angle
 
@@ -265,13 +362,29 @@ def audit(cm, wind_step_deg=5.0, speeds=(0.25, 0.35, 0.45), horizon_s=7200.0, sw
     result["mission"] = {"name": m.name, "sha256": m.sha256}
     if sweep:
         runs = wind_sweep(cm, wind_step_deg, speeds, horizon_s)
+        # A boat put in the water head to wind (inside the no-go zone) with no waves stays
+        # there whatever any controller does (the sail is slack, the rudder has no water
+        # speed): such runs are named, and excused from the verdict.
+        for r in runs:
+            r["excused"] = bool(
+                r["cause"] == "in_irons"
+                and _angle_diff(r["start_heading_deg"], r["wind_from_deg"]) < nogo
+            )
         result["sweep"] = runs
-        arrived = [r for r in runs if r["outcome"] == "reached"]
+        arrived = [r for r in runs if r["outcome"] == "reached" or r["excused"]]
         result["sweep_summary"] = {
             "runs": len(runs),
             "reached": len(arrived),
+            "speeds_mps": list(speeds),
+            "excused_in_irons_at_start": sum(r["excused"] for r in runs),
+            "start_headings_deg": sorted({r["start_heading_deg"] for r in runs}),
+            "causes": {
+                c: sum(r["cause"] == c for r in runs)
+                for c in sorted({r["cause"] for r in runs})
+                if c
+            },
             "failed_winds_deg": sorted(
-                {r["wind_from_deg"] for r in runs if r["outcome"] != "reached"}
+                {r["wind_from_deg"] for r in runs if r["outcome"] != "reached" and not r["excused"]}
             ),
         }
     site_ok = all(s["verdict"] == "pass" for s in result["sites"])

@@ -28,6 +28,8 @@ import numpy as np
 import pandas as pd
 from scipy.stats import beta
 
+from verify.engine.causes import CAUSES
+
 FAILURES = ("collision", "escaped", "timeout", "numerical")
 DEFAULTS = {"threshold": 0.01, "confidence": 0.95, "sector_deg": 30.0, "last_stretch_s": 600.0}
 
@@ -94,6 +96,19 @@ def attribute(df: pd.DataFrame, tracks: pd.DataFrame, horizon_s: float, last_str
     return site
 
 
+def _causes(df) -> np.ndarray:
+    """The failure cause of each row ('' for arrivals); folders from before causes: ''."""
+    if "cause" not in df:
+        return np.full(len(df), "", dtype=object)
+    return df["cause"].fillna("").to_numpy()
+
+
+def cause_counts(df) -> dict:
+    """How many failures each cause explains, in the order of `CAUSES`."""
+    cause = _causes(df)
+    return {c: int((cause == c).sum()) for c in CAUSES}
+
+
 def site_table(df, tracks, names, settings):
     """Per-site statistics and verdicts (one row per site, in order)."""
     conf, thr = settings["confidence"], settings["threshold"]
@@ -105,6 +120,7 @@ def site_table(df, tracks, names, settings):
         entered = int((time_col > 0).sum())
         mine = owner == i
         k = int(mine.sum())
+        cause = _causes(df)
         collisions = int((mine & (df["outcome"] == "collision").to_numpy()).sum())
         lo, hi = clopper_pearson(k, entered, conf)
         verdict = "unsafe" if collisions > 0 or lo > thr else ("marginal" if hi > thr else "ok")
@@ -123,6 +139,7 @@ def site_table(df, tracks, names, settings):
                 "median_time_s": float(time_col[time_col > 0].median()) if entered else 0.0,
                 "heading_switches_per_entry": switches[i] / entered if entered else 0.0,
                 "verdict": verdict,
+                **{f"cause_{c}": int((mine & (cause == c)).sum()) for c in CAUSES},
             }
         )
     return pd.DataFrame(rows), owner
@@ -239,6 +256,7 @@ def analyze(folder, overrides=None) -> dict:
             }
             for r in overall.itertuples()
         },
+        "causes": cause_counts(df),
         "success_by_sector": by_sector,
         "sites": json.loads(sites.to_json(orient="records")),
         "clearance_m": {

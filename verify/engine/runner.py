@@ -232,6 +232,7 @@ def _mission_info(cm) -> dict:
 
 def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     from model.angles import math_to_bearing
+    from verify.engine.causes import classify
     from verify.engine.simulate import OUTCOMES
     from verify.missions.mission import nearest_site
 
@@ -252,6 +253,18 @@ def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     data["distance_m"] = rec.distance.astype(np.float64)
     for i in range(cm.points.shape[0]):
         data[f"time_in_site_{i}_s"] = rec.time_in_site[:, i].astype(np.float64)
+    data["irons_max_s"] = rec.irons_max.astype(np.float64)
+    data["pinned_max_s"] = rec.pinned_max.astype(np.float64)
+    data["site_returns"] = rec.site_returns.astype(np.int32)
+    data["min_target_distance_m"] = rec.min_target.astype(np.float64)
+    data["cause"] = classify(
+        data["outcome"],
+        data["irons_max_s"],
+        data["pinned_max_s"],
+        data["site_returns"],
+        data["min_target_distance_m"],
+        cm.mission.target_radius_m,
+    )
     return pa.table(data)
 
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from model.angles import wrap_pi
 from model.controller import Lookup, make_lookup
 from model.sensors import SensorNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
@@ -39,6 +40,7 @@ OUTCOMES = {
     NUMERICAL: "numerical",
     TIMEOUT: "timeout",
 }
+IRONS_SPEED = 0.05  # speed through the water below which a boat has no way on (m/s)
 LANE_MULTIPLE = 64  # chunks are padded to this (per device): every lane takes the same code path
 BLOCKS_PER_SEGMENT = 30
 
@@ -53,6 +55,7 @@ class Checks(NamedTuple):
     target_y: jnp.ndarray
     target_radius: jnp.ndarray
     hull_margin: jnp.ndarray
+    no_go: jnp.ndarray  # the boat's no-go half-angle (rad), from its polar: for "in irons"
 
 
 class Record(NamedTuple):
@@ -68,6 +71,14 @@ class Record(NamedTuple):
     sail_sweeps: jnp.ndarray  # int32, restarts of the sail search
     distance: jnp.ndarray  # distance sailed over ground (m)
     time_in_site: jnp.ndarray  # [S] seconds spent in each site
+    # what the failure causes are read from (see `verify.engine.causes`)
+    irons_run: jnp.ndarray  # current stretch in irons: no way on, heading in the no-go zone (s)
+    irons_max: jnp.ndarray  # longest such stretch (s)
+    pinned_run: jnp.ndarray  # current stretch pinned: rudder at its limit, > 45 deg off (s)
+    pinned_max: jnp.ndarray  # longest such stretch (s)
+    prev_site: jnp.ndarray  # int32, the site before the current one (-1: none)
+    site_returns: jnp.ndarray  # int32, site changes back to the site before (A -> B -> A)
+    min_target: jnp.ndarray  # closest approach to the target's centre (m)
 
 
 class Carry(NamedTuple):
@@ -97,7 +108,11 @@ class Context(NamedTuple):
 
 
 def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Context:
+    from model.polar import no_go_angle
+
     m = cm.mission
+    cp = m.controller
+    no_go = no_go_angle(1.0, m.boat, cp.rudder_max, cp.sheet_min, cp.sheet_max)
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     both = with_index(stack(cm.land_sdf, cm.area_sdf), cm.shore)
     sdf = Raster(jnp.asarray(both.values, dtype), as_f(both.x0), as_f(both.y0), as_f(both.res))
@@ -110,6 +125,7 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
             as_f(m.target[1]),
             as_f(m.target_radius_m),
             as_f(m.hull_margin_m),
+            as_f(no_go),
         ),
         dt=as_f(dt),
         horizon_steps=jnp.asarray(horizon_steps, jnp.int32),
@@ -152,6 +168,13 @@ def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
         sail_sweeps=izero,
         distance=jnp.zeros_like(start.x),
         time_in_site=jnp.zeros((n, ctx.lookup.points.shape[0]), start.x.dtype),
+        irons_run=jnp.zeros_like(start.x),
+        irons_max=jnp.zeros_like(start.x),
+        pinned_run=jnp.zeros_like(start.x),
+        pinned_max=jnp.zeros_like(start.x),
+        prev_site=izero - 1,
+        site_returns=izero,
+        min_target=jnp.hypot(start.x - ctx.checks.target_x, start.y - ctx.checks.target_y),
     )
     return Carry(sim, rec)
 
@@ -169,6 +192,17 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
     c = info.control
     site = c.site
     onehot = (jnp.arange(rec.time_in_site.shape[0]) == site).astype(rec.time_in_site.dtype)
+    # trouble, seen from outside the controller (the simulation knows the wind)
+    off_wind = jnp.abs(wrap_pi(b1.theta - info.wind_psi - jnp.pi))  # 0: head to wind
+    irons = (jnp.abs(b1.v) < IRONS_SPEED) & (off_wind < ctx.checks.no_go)
+    limit = params.controller.rudder_max
+    pinned = (jnp.abs(c.commands.rudder) >= limit * (1.0 - 1e-6)) & (
+        jnp.abs(wrap_pi(c.target - b1.theta)) > 0.25 * jnp.pi
+    )
+    irons_run = jnp.where(irons, rec.irons_run + ctx.dt, 0.0)
+    pinned_run = jnp.where(pinned, rec.pinned_run + ctx.dt, 0.0)
+    changed = c.site_changed & (sim.ctrl.site >= 0)
+    back = changed & (site == rec.prev_site)
     stepped = Record(
         outcome=outcome,
         end_step=jnp.where(outcome != RUNNING, t1, rec.end_step).astype(jnp.int32),
@@ -180,6 +214,15 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
         sail_sweeps=rec.sail_sweeps + c.sweep_started,
         distance=rec.distance + jnp.hypot(b1.x - b0.x, b1.y - b0.y),
         time_in_site=rec.time_in_site + ctx.dt * onehot,
+        irons_run=irons_run,
+        irons_max=jnp.maximum(rec.irons_max, irons_run),
+        pinned_run=pinned_run,
+        pinned_max=jnp.maximum(rec.pinned_max, pinned_run),
+        prev_site=jnp.where(changed, sim.ctrl.site, rec.prev_site).astype(jnp.int32),
+        site_returns=rec.site_returns + back,
+        min_target=jnp.minimum(
+            rec.min_target, jnp.hypot(b1.x - ctx.checks.target_x, b1.y - ctx.checks.target_y)
+        ),
     )
     keep = lambda a, b: jnp.where(live, a, b)  # noqa: E731  ended scenarios freeze
     return Carry(jax.tree.map(keep, new, sim), jax.tree.map(keep, stepped, rec))
