@@ -50,7 +50,9 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   ``sail_on_course``) that long, in any phase of the search, is held there by its own
   sail (the sail's torque against a rudder at full lock, e.g. dead downwind with the
   sheet tight); the sheet then steps through the sweep's values, one per trial period,
-  until one lets the rudder turn the boat. (The timer holds during compass outages.)
+  until one lets the rudder turn the boat. (The timer holds during compass outages, and
+  a heading change does not reset it: a boat that cannot turn cannot turn onto the new
+  heading either.)
 * Keeping the trim (``sail_keep``, 20 deg): after a heading change to a target this close
   to the old one, the search re-measures its trim (REF) instead of waiting and sweeping.
 * Integral rudder (``rudder_ki``, default 0 = the paper's proportional rudder): the
