@@ -169,3 +169,56 @@ def finished_tiny(folder: Path, scenarios: int = 64, chunk_size: int = 32, horiz
     out = folder / "out"
     run_campaign(load_campaign(c, scenarios=scenarios, chunk_size=chunk_size), out, quiet=True)
     return c, out
+
+
+def preset_run(
+    folder: Path, preset: str, start_heading=None, extra_campaign="", sites=None, **kw
+) -> Path:
+    """Run a `purpose_built` campaign (kw) with the controller ``preset``, no waves, and
+    the boat put in the water on ``start_heading`` (default: the site's first heading);
+    ``sites`` replaces the mission's sites (none at the start then). Returns the results
+    folder."""
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import run_campaign
+
+    kw.setdefault("area", "0.0, 0.0, 3000.0, 3000.0")
+    c = purpose_built(folder, f"preset {preset}", **kw)
+    if sites is not None:
+        write_mission(
+            folder,
+            f"preset {preset}",
+            start=kw["start"],
+            target=kw["target"],
+            sites=sites,
+            start_heading=kw["headings"][0],
+            area=kw["area"],
+        )
+    m = folder / "mission.toml"
+    text = m.read_text()
+    if start_heading is not None:
+        first = f"heading_deg = {float(kw['headings'][0])}"
+        text = text.replace(first, f"heading_deg = {float(start_heading)}")
+    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n')
+    c.write_text(c.read_text() + "\n[waves]\np11 = 0.0\n" + extra_campaign)
+    run_campaign(load_campaign(c), folder / "out", quiet=True)
+    return folder / "out"
+
+
+def start_run(campaign: Path, out: Path, scenarios: int, chunk_size: int, wait_for_part: int):
+    """`sailverify run` in a subprocess on one device; returns the process once the
+    scenarios part ``wait_for_part`` exists (or it ended: the caller asserts)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "verify.cli", "run", str(campaign), "--out", str(out)]
+    cmd += ["--scenarios", str(scenarios), "--chunk-size", str(chunk_size), "--quiet"]
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    part = out / "scenarios" / f"part-{wait_for_part:05d}.parquet"
+    deadline = time.time() + 240
+    while not part.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert part.exists(), proc.stderr.read().decode() if proc.poll() is not None else "timeout"
+    return proc

@@ -5,13 +5,12 @@ import json
 
 import numpy as np
 import pytest
-from campaign_files import NORTH_SHORE, purpose_built
+from campaign_files import NORTH_SHORE, preset_run
 from clirun import run_cli
+from test_gate import SEEDED
 
-from verify.engine.campaign import load_campaign
 from verify.engine.causes import classify
 from verify.engine.results import read_scenarios
-from verify.engine.runner import run_campaign
 
 CASES = {
     # exactly head to wind with no way on and no waves: the sail is slack for every sheet
@@ -28,15 +27,8 @@ CASES = {
         preset="paper",
         start_heading=0.0,
     ),
-    # two cells that send the boat back and forth
-    "cycle": dict(
-        start=(500, 1000),
-        target=(1000, 2800),
-        headings=(90, 100),
-        wind_from=0,
-        horizon=1800.0,
-        extra_sites=[("back", (1500, 1000), (270, 260))],
-    ),
+    # two cells that send the boat back and forth (the gate's seeded defect)
+    "cycle": SEEDED["back and forth"],
     # a heading straight at the shore
     "shore": dict(
         start=(1000, 2000),
@@ -62,18 +54,8 @@ CASES = {
 }
 
 
-def _run(folder, preset="sailverify", start_heading=None, **kw):
-    c = purpose_built(folder, "cause", n=2, area="0.0, 0.0, 3000.0, 3000.0", **kw)
-    m = folder / "mission.toml"
-    text = m.read_text()
-    if start_heading is not None:
-        text = text.replace(
-            f"heading_deg = {float(kw['headings'][0])}", f"heading_deg = {float(start_heading)}"
-        )
-    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n')
-    c.write_text(c.read_text() + "\n[waves]\np11 = 0.0\n")
-    run_campaign(load_campaign(c), folder / "out", quiet=True)
-    return folder / "out"
+def _run(folder, preset="sailverify", **kw):
+    return preset_run(folder, preset, n=2, **kw)
 
 
 @pytest.mark.parametrize("cause", list(CASES))

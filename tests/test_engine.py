@@ -1,16 +1,13 @@
 """The campaign engine: reproducibility, resume, replay, outcomes, the results folder."""
 
-import os
 import signal
-import subprocess
-import sys
 import time
 
 import jax
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
-from campaign_files import purpose_built, tiny_campaign
+from campaign_files import purpose_built, start_run, tiny_campaign
 from clirun import run_cli
 
 from verify.engine import simulate as E
@@ -48,27 +45,7 @@ def test_same_table_whatever_the_chunk_size(reference_run, tmp_path):
 def test_killed_run_resumes_to_the_same_table(reference_run, tmp_path, capsys):
     c, ref = reference_run
     out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "verify.cli",
-        "run",
-        str(c),
-        "--out",
-        str(out),
-        "--scenarios",
-        "650",
-        "--chunk-size",
-        "100",
-        "--quiet",
-    ]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    first = out / "scenarios" / "part-00001.parquet"
-    deadline = time.time() + 240
-    while not first.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    assert first.exists(), proc.stderr.read().decode() if proc.poll() is not None else "timeout"
+    proc = start_run(c, out, scenarios=650, chunk_size=100, wait_for_part=1)
     time.sleep(0.3)  # well inside the next chunk
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -7,10 +7,9 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
-from campaign_files import finished_tiny, tiny_campaign
+from campaign_files import finished_tiny, start_run, tiny_campaign
 from clirun import run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -220,15 +219,7 @@ def test_a_full_disk_mid_run_is_one_line_and_resume_completes(finished, tmp_path
 def test_a_signal_stops_between_parts_and_says_how_to_resume(sig, code, finished, tmp_path):
     c, _ = finished
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "verify.cli", "run", str(c), "--out", str(out)]
-    cmd += ["--scenarios", "640", "--chunk-size", "64", "--quiet"]
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    first = out / "scenarios" / "part-00000.parquet"
-    deadline = time.time() + 240
-    while not first.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    assert first.exists(), proc.stderr.read().decode()
+    proc = start_run(c, out, scenarios=640, chunk_size=64, wait_for_part=0)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     err = err.decode()

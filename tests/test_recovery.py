@@ -5,38 +5,19 @@ defaults, which must get out of it; the tracks come from `replay` (every step)."
 
 import numpy as np
 import pytest
-from campaign_files import purpose_built, write_mission
+from campaign_files import preset_run
 
-from verify.engine.campaign import load_campaign
 from verify.engine.results import read_scenarios
-from verify.engine.runner import replay_scenario, run_campaign
+from verify.engine.runner import replay_scenario
 
 PRESETS = ["paper", "sailverify"]
 
 
-def _run(folder, preset, start_heading=None, extra_campaign="", sites=None, **kw):
-    c = purpose_built(folder, f"recovery {preset}", area="0.0, 0.0, 3000.0, 3000.0", **kw)
-    if sites is not None:  # other sites than one at the start
-        write_mission(
-            folder,
-            f"recovery {preset}",
-            start=kw["start"],
-            target=kw["target"],
-            sites=sites,
-            start_heading=kw["headings"][0],
-            area="0.0, 0.0, 3000.0, 3000.0",
-        )
-    m = folder / "mission.toml"
-    text = m.read_text()
-    if start_heading is not None:
-        text = text.replace(
-            f"heading_deg = {float(kw['headings'][0])}", f"heading_deg = {float(start_heading)}"
-        )
-    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n')
-    c.write_text(c.read_text() + "\n[waves]\np11 = 0.0\n" + extra_campaign)
-    run_campaign(load_campaign(c), folder / "out", quiet=True)
-    rows = read_scenarios(folder / "out")
-    _, _, trace, _, _ = replay_scenario(folder / "out", 0)
+def _run(folder, preset, **kw):
+    """Rows and the replayed trace of scenario 0."""
+    out = preset_run(folder, preset, **kw)
+    rows = read_scenarios(out)
+    _, _, trace, _, _ = replay_scenario(out, 0)
     return rows, trace
 
 
