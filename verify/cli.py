@@ -373,7 +373,7 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
     from verify.engine.runner import run_campaign
 
     campaign = load_campaign(campaign_file, scenarios, seed, chunk_size)
-    _stop_on_sigterm()
+    _stop_on_signals()
     manifest = run_campaign(
         campaign,
         out,
@@ -469,14 +469,18 @@ def replay(folder, scenario, out, plot):
     return 0 if same else 1
 
 
-def _stop_on_sigterm() -> None:
-    """SIGTERM ends a run the way Ctrl-C does: between two parts, with a resume hint."""
+def _stop_on_signals() -> None:
+    """SIGTERM and Ctrl-C ask a run to stop at its next safe point (between two parts),
+    with a resume hint; exit 128 + the signal's number."""
     import signal
 
+    from verify.engine.runner import request_stop
+
     def stop(signum, frame):
-        raise Stopped(128 + signum, "stopped by SIGTERM")
+        request_stop(128 + signum)
 
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
 
 
 @cli.command("verify-results")

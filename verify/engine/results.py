@@ -171,6 +171,7 @@ def check_manifest(folder: Path) -> dict:
             isinstance(e, dict)
             and isinstance(e.get("sha256"), str)
             and isinstance(e.get("bytes"), int)
+            and not Path(name).is_absolute()
             and (".." not in Path(name).parts)
         )
         if not ok:

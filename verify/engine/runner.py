@@ -168,7 +168,7 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
                 campaign.horizon_steps,
                 steps,
                 len(ids),
-                progress.chunk,
+                lambda ended, steps: (_stop_if_asked(), progress.chunk(ended, steps)),
             )
             real = len(ids)
             rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)
@@ -183,6 +183,7 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
             manifest["chunks"]["done"] = sorted(done)
             R.write_manifest(out, manifest)
             progress.chunk_done(len(ids))
+            _stop_if_asked()
     except (KeyboardInterrupt, Stopped) as e:
         progress.close()
         code = e.code if isinstance(e, Stopped) else 130
@@ -199,6 +200,23 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
         timings["boat_steps_per_s"] = round(timings["boat_steps"] / timings["engine_s"])
     R.write_manifest(out, manifest)
     return manifest
+
+
+# A signal (see the CLI) only asks: the run stops at the next safe point, after a segment
+# (the current chunk is discarded, nothing of it written) or after a chunk's part and
+# manifest are written, never between the two.
+_STOP = {"code": None}
+
+
+def request_stop(code: int) -> None:
+    """Ask a running `run_campaign` to stop at its next safe point (exit ``code``)."""
+    _STOP["code"] = code
+
+
+def _stop_if_asked() -> None:
+    code, _STOP["code"] = _STOP["code"], None
+    if code is not None:
+        raise Stopped(code, "stopped by a signal")
 
 
 def _with_chunk(campaign, size):
