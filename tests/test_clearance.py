@@ -98,3 +98,28 @@ def test_a_coast_too_detailed_for_the_table_is_refused_with_a_resolution():
     area_sdf = build_raster(area, area.bounds, 25.0, sign=-1.0)
     with pytest.raises(TooDetailed, match=r"use resolution_m = [0-9.]+ or finer"):
         build_shore_table(land, area, land_sdf, area_sdf)
+
+
+def test_a_too_detailed_coast_is_one_line_from_the_command(tmp_path, capsys):
+    from campaign_files import write_mission
+    from clirun import run_cli
+
+    xs = np.linspace(0.0, 1000.0, 2401)  # a tooth every 0.4 m along 1 km of shore
+    teeth = [[float(x), 2000.0 + (0.3 if k % 2 else 0.0)] for k, x in enumerate(xs)]
+    land = {
+        "type": "Polygon",
+        "coordinates": [teeth + [[1000.0, 3000.0], [0.0, 3000.0], teeth[0]]],
+    }
+    path = write_mission(
+        tmp_path,
+        "saw",
+        start=(500, 500),
+        target=(500, 1500),
+        sites=[("a", (500, 500), (0, 90)), ("b", (500, 1500), (0, 270))],
+        start_heading=0.0,
+        land=land,
+    )
+    code, out, err = run_cli(["mission", "check", path], capsys)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert "map.resolution_m" in lines[0] and "use resolution_m = " in lines[0]
