@@ -18,6 +18,8 @@ import pyarrow as pa
 from verify.engine import results as R
 from verify.errors import COMMAND_LINE, InputError, Stopped
 
+HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
+
 
 def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
     """Decide what to do with an existing folder. Returns the chunks already done."""
@@ -115,6 +117,9 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
     t_wall = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     cm = compile_mission(campaign.mission)
+    from verify.engine.ideal import Polar, water_route
+
+    ideal = (water_route(cm), Polar(cm.mission))  # for each scenario's ideal time
     files = dict(previous["files"]) if previous else {}
     if previous is None:
         write_geometry(cm, out / R.MISSION)
@@ -177,7 +182,7 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
             timings["boat_steps"] = int(timings["boat_steps"] + rec.end_step.sum())
             tracks = _tracks_table(ids, samples, steps, campaign.dt_s)
             files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
-            table = _scenarios_table(cols, rec, end, cm, campaign)
+            table = _scenarios_table(cols, rec, end, cm, campaign, ideal)
             files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
             done.add(chunk)
             manifest["chunks"]["done"] = sorted(done)
@@ -199,7 +204,21 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
     if timings["engine_s"] > 0:
         timings["boat_steps_per_s"] = round(timings["boat_steps"] / timings["engine_s"])
     R.write_manifest(out, manifest)
+    _warn_short_horizon(out, campaign, log)
     return manifest
+
+
+def _warn_short_horizon(out: Path, campaign, log) -> None:
+    """Say when the horizon is shorter than 1.5 x the ideal time of some scenarios: their
+    timeouts are the campaign's, not the mission's."""
+    ideal = R.read_scenarios(out, columns=["ideal_time_s"])["ideal_time_s"].to_numpy()
+    short = int(np.sum(campaign.horizon_s < HORIZON_MARGIN * ideal))
+    if short:
+        log(
+            f"warning: {campaign.path}: horizon_s: {campaign.horizon_s:g} s is shorter than "
+            f"{HORIZON_MARGIN:g} x the ideal time of {short} of {len(ideal)} scenarios "
+            "(column ideal_time_s): no boat could be sure to arrive in time there"
+        )
 
 
 # A signal (see the CLI) only asks: the run stops at the next safe point, after a segment
@@ -248,9 +267,10 @@ def _mission_info(cm) -> dict:
     }
 
 
-def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
+def _scenarios_table(cols, rec, end, cm, campaign, ideal) -> pa.Table:
     from model.angles import math_to_bearing
     from verify.engine.causes import classify
+    from verify.engine.ideal import ideal_times
     from verify.engine.simulate import OUTCOMES
     from verify.missions.mission import nearest_site
 
@@ -275,6 +295,9 @@ def _scenarios_table(cols, rec, end, cm, campaign) -> pa.Table:
     data["pinned_max_s"] = rec.pinned_max.astype(np.float64)
     data["site_returns"] = rec.site_returns.astype(np.int32)
     data["min_target_distance_m"] = rec.min_target.astype(np.float64)
+    data["ideal_time_s"] = ideal_times(
+        *ideal, cols["wind_from_deg"], cols["wind_speed_mps"], cm.mission.target_radius_m
+    )
     data["cause"] = classify(
         data["outcome"],
         data["irons_max_s"],
