@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import socket
 from pathlib import Path
 
@@ -79,11 +80,8 @@ def clean_temporaries(folder: Path) -> None:
 
 def done_chunks(manifest: dict) -> set[int]:
     """Chunks whose scenarios part the manifest lists."""
-    return {
-        int(k.split("-")[1].split(".")[0])
-        for k in manifest.get("files", {})
-        if k.startswith(SCENARIOS + "/")
-    }
+    found = (re.fullmatch(rf"{SCENARIOS}/part-(\d+)\.parquet", k) for k in manifest["files"])
+    return {int(m.group(1)) for m in found if m}
 
 
 def discard_unlisted(folder: Path, manifest: dict) -> list[str]:
