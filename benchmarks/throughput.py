@@ -143,17 +143,11 @@ def numpy_rate(n_steps: int = 30):
         # the controller's site lookup is per boat (argmin over sites): vectorize it by hand
         return model.step.step(s, noise, params, dt)[0]
 
-    def site_with_margin(x, y, pts, current, margin):
-        d2 = (pts[None, :, 0] - np.asarray(x)[..., None]) ** 2 + (
-            pts[None, :, 1] - np.asarray(y)[..., None]
-        ) ** 2
-        best = np.argmin(d2, axis=-1)
-        rows = np.arange(len(best))
-        here = d2[rows, np.maximum(current, 0)]
-        closer = np.sqrt(d2[rows, best]) + margin < np.sqrt(here)
-        return np.where((current < 0) | closer, best, current).astype(np.int32)
-
-    model.controller.site_with_margin = site_with_margin
+    model.controller.nearest_site = lambda x, y, pts: np.argmin(
+        (pts[None, :, 0] - np.asarray(x)[..., None]) ** 2
+        + (pts[None, :, 1] - np.asarray(y)[..., None]) ** 2,
+        axis=-1,
+    ).astype(np.int32)
     s = state
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):

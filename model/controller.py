@@ -250,9 +250,9 @@ def site_with_margin(x, y, points, current, margin):
     """The site after a fix at (x, y): the nearest reference point, but the current site
     is kept unless the nearest is more than ``margin`` metres nearer (no chatter along a
     cell edge from GPS noise). Before the first site (``current`` < 0): the nearest."""
-    d2 = (points[:, 0] - x) ** 2 + (points[:, 1] - y) ** 2
-    best = jnp.argmin(d2).astype(jnp.int32)
-    closer = jnp.sqrt(d2[best]) + margin < jnp.sqrt(d2[jnp.maximum(current, 0)])
+    best = nearest_site(x, y, points)
+    d2 = lambda i: (points[i, 0] - x) ** 2 + (points[i, 1] - y) ** 2  # noqa: E731  as there
+    closer = jnp.sqrt(d2(best)) + margin < jnp.sqrt(d2(jnp.maximum(current, 0)))
     return jnp.where((current < 0) | closer, best, current).astype(jnp.int32)
 
 

@@ -76,15 +76,15 @@ def _shore(cm):
     return None if m.land.is_empty else m.land.buffer(m.hull_margin_m)
 
 
-def follow(cm, i: int, bearing: float, origin=None, shore="compute"):
+def follow(cm, i: int, bearing: float, shore, origin=None):
     """Where heading ``bearing`` leads from site i's reference point (or from ``origin``,
-    a point of its cell): (successor, exit distance, land distance).
+    a point of its cell): (successor, exit distance, land distance). ``shore`` is
+    `_shore(cm)`, computed once by the caller.
 
     successor is a site index, LAND (land within the hull margin before the cell's edge)
     or OUT (the cell's edge is the area's edge)."""
     m = cm.mission
     p = cm.points[i] if origin is None else np.asarray(origin, float)
-    shore = _shore(cm) if isinstance(shore, str) else shore
     minx, miny, maxx, maxy = m.area.bounds
     ray = _ray(tuple(p), bearing, 2.0 * math.hypot(maxx - minx, maxy - miny))
     inside = ray.intersection(cm.cells[i])
@@ -147,7 +147,7 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
     grid = np.arange(0.0, 360.0, wind_step_deg)
     target_cell = int(nearest_site(cm.points, *m.target))
     start_cell = int(nearest_site(cm.points, *m.start))
-    leads = [[follow(cm, i, h, shore=shore) for h in s.headings_deg] for i, s in enumerate(m.sites)]
+    leads = [[follow(cm, i, h, shore) for h in s.headings_deg] for i, s in enumerate(m.sites)]
     # from the entry points: for each site and heading, the entry points whose ray ends on
     # land or at the area's edge inside the cell
     edge_fail = []
@@ -159,7 +159,7 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
                 (p, what)
                 for p in pts
                 for err in (-STEERING_ERROR_DEG, 0.0, STEERING_ERROR_DEG)
-                for what in [follow(cm, i, h + err, origin=p, shore=shore)[0]]
+                for what in [follow(cm, i, h + err, shore, origin=p)[0]]
                 if what == LAND
             ]
             per_heading.append(bad)

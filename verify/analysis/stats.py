@@ -114,13 +114,13 @@ def site_table(df, tracks, names, settings):
     conf, thr = settings["confidence"], settings["threshold"]
     owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"])
     switches = _switches_by_site(tracks, len(names))
+    cause = _causes(df)
     rows = []
     for i, name in enumerate(names):
         time_col = df[f"time_in_site_{i}_s"]
         entered = int((time_col > 0).sum())
         mine = owner == i
         k = int(mine.sum())
-        cause = _causes(df)
         collisions = int((mine & (df["outcome"] == "collision").to_numpy()).sum())
         lo, hi = clopper_pearson(k, entered, conf)
         verdict = "unsafe" if collisions > 0 or lo > thr else ("marginal" if hi > thr else "ok")
