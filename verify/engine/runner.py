@@ -23,10 +23,7 @@ HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
 
 def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
     """Decide what to do with an existing folder. Returns the chunks already done."""
-    manifest = None if force else R.read_manifest(out)
-    if manifest is None and force and (out / R.MANIFEST).is_file():
-        manifest = {}
-    if manifest is None:
+    if not (out / R.MANIFEST).is_file():
         if out.exists() and any(p.name != R.LOCK for p in out.iterdir()):
             raise InputError(
                 out,
