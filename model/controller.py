@@ -110,9 +110,10 @@ class Lookup(NamedTuple):
 
 
 def make_lookup(points, headings, counts, dtype=jnp.float32) -> Lookup:
-    """The table from reference points (m), headings (rad) and counts; padding becomes 0."""
+    """The table from reference points (m), headings (rad) and counts; padding becomes 0.
+    Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables."""
     h = np.asarray(headings, dtype=np.float64)
-    valid = np.arange(h.shape[1])[None, :] < np.asarray(counts)[:, None]
+    valid = np.arange(h.shape[-1]) < np.asarray(counts)[..., None]
     h = np.where(valid, np.nan_to_num(h), 0.0)
     as_f = lambda a: jnp.asarray(np.asarray(a, np.float64), dtype)  # noqa: E731
     return Lookup(

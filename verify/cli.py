@@ -387,6 +387,70 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
     return 0
 
 
+def _design_options(f):
+    f = click.option("--force", is_flag=True, help="Replace what OUT holds.")(f)
+    f = click.option("--quiet", is_flag=True, help="No progress on stderr.")(f)
+    f = click.option(
+        "--seed",
+        type=click.IntRange(min=0, max=2**31 - 1),
+        help="Seed of the training scenarios (default: the campaign's + 1; the campaign's "
+        "own seed is kept for the validation).",
+    )(f)
+    f = click.option(
+        "--budget-minutes",
+        type=float,
+        default=15.0,
+        show_default=True,
+        help="Time for the search (the validation run comes after it).",
+    )(f)
+    f = click.option(
+        "--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Folder."
+    )(f)
+    return click.argument("campaign_file", metavar="CAMPAIGN", type=click.Path(path_type=Path))(f)
+
+
+def _design_run(what, campaign_file, out, budget_minutes, seed, quiet, force):
+    _use_all_cores()
+    from verify.design import command
+
+    _stop_on_signals()
+    code, result = getattr(command, what)(
+        campaign_file,
+        out,
+        budget_minutes,
+        seed,
+        quiet,
+        force,
+        log=lambda m: click.echo(m, err=True),
+    )
+    v = result["validation"]
+    r, c = v["reached"], v["collision"]
+    click.echo(
+        f"{what}: {result['sites']} sites, search {result['search_s'] / 60:.1f} min; validation "
+        f"(seed {result['validation_seed']}, {v['scenarios']} scenarios): reached "
+        f"{100 * r['rate']:.2f} % [{100 * r['lower']:.2f}, {100 * r['upper']:.2f}], collision "
+        f"{100 * c['rate']:.2f} % [{100 * c['lower']:.2f}, {100 * c['upper']:.2f}]"
+    )
+    for check in v["gate"]["checks"]:
+        click.echo(f"  {'pass' if check['pass'] else 'FAIL'} {check['check']}: {check['detail']}")
+    click.echo(f"gate: {'PASS' if code == 0 else 'FAIL'}; wrote {out}")
+    return code
+
+
+@cli.command("design")
+@_design_options
+def design_command(campaign_file, out, budget_minutes, seed, quiet, force):
+    """Design a mission's sites and headings with the engine in the loop."""
+    return _design_run("design", campaign_file, out, budget_minutes, seed, quiet, force)
+
+
+@cli.command("repair")
+@_design_options
+def repair_command(campaign_file, out, budget_minutes, seed, quiet, force):
+    """Repair a mission's unsafe sites (headings first, then splits), before and after."""
+    return _design_run("repair", campaign_file, out, budget_minutes, seed, quiet, force)
+
+
 @cli.command()
 @click.argument("folder", metavar="DIR", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--threshold", type=click.FloatRange(0.0, 1.0), help="Failure-rate threshold.")

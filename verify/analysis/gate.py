@@ -41,6 +41,28 @@ def _check(name: str, ok: bool, detail: str) -> dict:
     return {"check": name, "pass": bool(ok), "detail": detail}
 
 
+def _refuse_short_horizon(folder: Path) -> None:
+    """A timeout no boat could have beaten says nothing about the mission: the arrival
+    rate of a campaign whose horizon is under 1.5 ideal times is not judged (exit 2)."""
+    import pyarrow.parquet as pq
+
+    from verify.engine.results import SCENARIOS, read_scenarios
+    from verify.engine.runner import short_horizons
+
+    parts = sorted((folder / SCENARIOS).glob("part-*.parquet"))
+    if not parts or "horizon_s" not in pq.read_schema(parts[0]).names:
+        return  # a folder from before per-scenario horizons: nothing to judge it by
+    t = read_scenarios(folder, columns=["horizon_s", "ideal_time_s"])
+    short = short_horizons(t)
+    if short:
+        raise InputError(
+            folder / "scenarios",
+            "horizon_s",
+            f"the horizon is shorter than 1.5 x the ideal time of {short} of {len(t)} "
+            'scenarios: arrival cannot be judged; use horizon_s = "auto" in the campaign',
+        )
+
+
 def gate(folder, baseline=None, overrides=None) -> dict:
     """Run the checks; returns {"pass": bool, "checks": [...]} and records it in the
     folder's summary.json and summary.md."""
@@ -52,6 +74,7 @@ def gate(folder, baseline=None, overrides=None) -> dict:
 
     folder = Path(folder)
     summary = analyze(folder)  # refuses an unfinished folder (exit 2)
+    _refuse_short_horizon(folder)
     manifest = read_manifest(folder)
     t = dict(GATE_DEFAULTS)
     t.update(manifest["campaign"].get("gate", {}))

@@ -69,18 +69,23 @@ def sectors(wind_from_deg, width: float):
 
 
 def attribute(df: pd.DataFrame, tracks: pd.DataFrame, horizon_s: float, last_stretch_s: float):
-    """Site index each failed scenario's failure belongs to (-1: none or not a failure)."""
+    """Site index each failed scenario's failure belongs to (-1: none or not a failure).
+
+    A timeout belongs to the site it spent most of its last ``last_stretch_s`` in, before
+    its own horizon (the column horizon_s; ``horizon_s`` for folders without it)."""
     site = np.full(len(df), -1, dtype=np.int64)
     at_end = df["outcome"].isin(["collision", "escaped"]).to_numpy()
     site[at_end] = df["end_site"].to_numpy()[at_end]
     timeout = (df["outcome"] == "timeout").to_numpy()
     if timeout.any() and not tracks.empty:
         ids = df.loc[timeout, "scenario_id"]
-        last = tracks[
-            tracks["scenario_id"].isin(ids)
-            & (tracks["t_s"] > horizon_s - last_stretch_s)
-            & (tracks["site"] >= 0)
-        ]
+        mine = tracks[tracks["scenario_id"].isin(ids) & (tracks["site"] >= 0)]
+        if "horizon_s" in df:
+            own = df.set_index("scenario_id")["horizon_s"]
+            ends = mine["scenario_id"].map(own).to_numpy()
+        else:
+            ends = horizon_s
+        last = mine[mine["t_s"].to_numpy() > ends - last_stretch_s]
         modal = (
             last.groupby(["scenario_id", "site"])
             .size()
@@ -298,7 +303,7 @@ def summary_markdown(s: dict) -> str:
         }
         lines.append(
             f"| {site['name']} | {site['verdict']} | {site['entered']} | "
-            f"{site['failures']} | {pct(r)} |"
+            f"{site['failures']} | {pct(r) if site['entered'] else '-'} |"
         )
     lines.append("")
     return "\n".join(lines)

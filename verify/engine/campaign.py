@@ -23,6 +23,8 @@ from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_p
 from verify.missions.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
 from verify.missions.tomlread import Table, load_toml
 
+HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
+
 # Named random streams of a scenario (fold_in indices under the scenario's key).
 STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5}
 
@@ -94,10 +96,22 @@ class Campaign:
     sha256: str  # of the campaign file and of the mission's files
     report: dict = None  # [report] thresholds: threshold, confidence, sector_deg, last_stretch_s
     gate: dict = None  # [gate] thresholds (see verify.analysis.gate)
+    # horizon_s = "auto": each scenario's horizon is this multiple of its ideal time,
+    # capped at horizon_s (None: every scenario has horizon_s)
+    horizon_factor: float | None = None
 
     @property
     def horizon_steps(self) -> int:
+        """Steps of the longest horizon (the cap when the horizon is "auto")."""
         return int(math.ceil(self.horizon_s / self.dt_s - 1e-9))
+
+    def scenario_horizons(self, ideal_s) -> np.ndarray:
+        """Each scenario's horizon (s) from its ideal time (s): the fixed horizon, or
+        horizon_factor x ideal capped at horizon_s (an unreachable ideal gets the cap)."""
+        ideal_s = np.asarray(ideal_s, float)
+        if self.horizon_factor is None:
+            return np.full(ideal_s.shape, self.horizon_s)
+        return np.minimum(self.horizon_factor * ideal_s, self.horizon_s)
 
     @property
     def block_steps(self) -> int:
@@ -112,6 +126,7 @@ class Campaign:
             "scenarios": self.scenarios,
             "seed": self.seed,
             "horizon_s": self.horizon_s,
+            "horizon_factor": self.horizon_factor,
             "dt_s": self.dt_s,
             "chunk_size": self.chunk_size,
             "record_every_s": self.record_every_s,
@@ -147,8 +162,11 @@ def _dist(t: Table, key: str, bounds: dict) -> Dist | None:
     return Dist(kind, tuple(values))
 
 
-def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
-    """Read and validate a campaign file and its mission; overrides come from the CLI."""
+def load_campaign(
+    path, scenarios=None, seed=None, chunk_size=None, allow_no_sites=False
+) -> Campaign:
+    """Read and validate a campaign file and its mission; overrides come from the CLI
+    (``allow_no_sites``: for design, see `load_mission`)."""
     path = Path(path)
     doc = Table(load_toml(path), path)
     c = doc.table("campaign", required=True)
@@ -156,14 +174,23 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
     mission_name = c.string("mission", required=True)
     n = c.integer("scenarios", 1000, min=1, max=10**9)
     s = c.integer("seed", 0, min=0, max=2**31 - 1)
-    horizon = c.number("horizon_s", required=True, min=0.0, min_open=True)
+    horizon_factor = None
+    if c.has("horizon_s") and isinstance(c.data["horizon_s"], str):
+        c.string("horizon_s", choices=("auto",))
+        horizon_factor = c.number("horizon_factor", 2.0, min=HORIZON_MARGIN, max=100.0)
+        horizon = c.number("horizon_max_s", 86400.0, min=0.0, min_open=True)
+    else:
+        horizon = c.number("horizon_s", required=True, min=0.0, min_open=True)
+        for key in ("horizon_factor", "horizon_max_s"):
+            if c.has(key):
+                raise c.error(key, 'only with horizon_s = "auto"')
     dt = c.number("dt_s", 0.1, min=0.0, min_open=True, max=1.0)
     chunk = c.integer("chunk_size", 1024, min=1, max=1 << 20)
     record = c.number("record_every_s", 10.0, min=0.0, min_open=True)
     c.done()
     if record < dt:
         raise c.error("record_every_s", f"must be at least dt_s ({dt:g})")
-    mission = load_mission(path.parent / mission_name)
+    mission = load_mission(path.parent / mission_name, allow_no_sites)
 
     dists = dict(DEFAULTS)
     dists["wave_p11"] = Dist("fixed", (mission.boat.p11,))
@@ -223,7 +250,20 @@ def load_campaign(path, scenarios=None, seed=None, chunk_size=None) -> Campaign:
     h = hashlib.sha256(path.read_bytes())
     h.update(mission.sha256.encode())
     return Campaign(
-        name, path, mission, n, s, horizon, dt, chunk, record, dists, h.hexdigest(), report, gate
+        name,
+        path,
+        mission,
+        n,
+        s,
+        horizon,
+        dt,
+        chunk,
+        record,
+        dists,
+        h.hexdigest(),
+        report,
+        gate,
+        horizon_factor,
     )
 
 
@@ -235,9 +275,13 @@ def _boolean(t: Table, key: str, default: bool) -> bool:
 
 
 def _default_start_heading(m: Mission) -> float:
-    """The mission's start heading, else the first heading of the start's site."""
+    """The mission's start heading, else the first heading of the start's site (without
+    sites, for design: the bearing to the target)."""
     if m.start_heading_deg is not None:
         return m.start_heading_deg
+    if not m.sites:
+        dx, dy = m.target[0] - m.start[0], m.target[1] - m.start[1]
+        return float(math.degrees(math.atan2(dx, dy)) % 360.0)
     site = nearest_site([s.point for s in m.sites], *m.start)
     return m.sites[int(site)].headings_deg[0]
 

@@ -18,6 +18,7 @@ is impossible with this polar; an unsailable leg is not) gives an infinite ideal
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import shapely
@@ -27,14 +28,37 @@ from scipy.sparse.csgraph import dijkstra
 from model.angles import deg_to_rad
 
 
-def water_route(cm) -> np.ndarray | None:
-    """[k, 2] points (m) of the shortest water route from the start to the target, or
-    None when no route keeps clear of land inside the area."""
+class WaterGraph(NamedTuple):
+    """The raster nodes clear of land by the hull margin inside the area, 8-connected."""
+
+    graph: object  # scipy CSR matrix: edge lengths (m), times the mean node cost
+    ok: np.ndarray  # [ny, nx] bool: node is water clear of the hull margin
+    x0: float
+    y0: float
+    res: float
+
+    def node(self, p) -> int:
+        """Index of the usable node nearest the point p (m)."""
+        ny, nx = self.ok.shape
+        gx, gy = self.x0 + self.res * np.arange(nx), self.y0 + self.res * np.arange(ny)
+        d = (gx[None, :] - p[0]) ** 2 + (gy[:, None] - p[1]) ** 2
+        return int(np.argmin(np.where(self.ok, d, np.inf)))
+
+    def xy(self, nodes) -> np.ndarray:
+        """[k, 2] positions (m) of node indices."""
+        j, i = np.divmod(np.asarray(nodes), self.ok.shape[1])
+        return np.column_stack([self.x0 + self.res * i, self.y0 + self.res * j])
+
+
+def water_graph(cm, node_cost=None) -> WaterGraph:
+    """The graph of `WaterGraph`; ``node_cost`` ([ny, nx], >= 1) weighs each edge by the
+    mean cost of its two nodes (e.g. to keep a route off the shore)."""
     m = cm.mission
     land, area = np.asarray(cm.land_sdf.values), np.asarray(cm.area_sdf.values)
     res, x0, y0 = float(cm.land_sdf.res), float(cm.land_sdf.x0), float(cm.land_sdf.y0)
     ny, nx = land.shape
     ok = (land > m.hull_margin_m) & (area > 0.0)
+    cost = np.ones((ny, nx)) if node_cost is None else np.asarray(node_cost, float)
     ids = np.arange(ny * nx).reshape(ny, nx)
     rows, cols, w = [], [], []
     for dj, di in ((0, 1), (1, 0), (1, 1), (1, -1)):  # each undirected edge once
@@ -43,18 +67,21 @@ def water_route(cm) -> np.ndarray | None:
         both = ok[src] & ok[dst]
         rows.append(ids[src][both])
         cols.append(ids[dst][both])
-        w.append(np.full(int(both.sum()), res * math.hypot(dj, di)))
+        mean_cost = 0.5 * (cost[src][both] + cost[dst][both])
+        w.append(res * math.hypot(dj, di) * mean_cost)
     graph = coo_matrix(
         (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(ny * nx,) * 2
     ).tocsr()
+    return WaterGraph(graph, ok, x0, y0, res)
 
-    def node(p):
-        gx, gy = x0 + res * np.arange(nx), y0 + res * np.arange(ny)
-        d = (gx[None, :] - p[0]) ** 2 + (gy[:, None] - p[1]) ** 2
-        return int(np.argmin(np.where(ok, d, np.inf)))
 
-    start, target = node(m.start), node(m.target)
-    dist, pred = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
+def water_route(cm) -> np.ndarray | None:
+    """[k, 2] points (m) of the shortest water route from the start to the target, or
+    None when no route keeps clear of land inside the area."""
+    m = cm.mission
+    g = water_graph(cm)
+    start, target = g.node(m.start), g.node(m.target)
+    dist, pred = dijkstra(g.graph, directed=False, indices=start, return_predecessors=True)
     if not np.isfinite(dist[target]):
         return None
     path, k = [], target
@@ -62,11 +89,9 @@ def water_route(cm) -> np.ndarray | None:
         path.append(k)
         k = pred[k]
     path.append(start)
-    j, i = np.divmod(np.array(path[::-1]), nx)
-    pts = np.column_stack([x0 + res * i, y0 + res * j])
-    pts = np.vstack([m.start, pts, m.target])
+    pts = np.vstack([m.start, g.xy(path[::-1]), m.target])
     # fewer, longer legs: simplifying a shortest path only shortens it (still a bound)
-    return np.asarray(shapely.LineString(pts).simplify(res).coords)
+    return np.asarray(shapely.LineString(pts).simplify(g.res).coords)
 
 
 class Polar:

@@ -18,7 +18,7 @@ import pyarrow as pa
 from verify.engine import results as R
 from verify.errors import COMMAND_LINE, InputError, Stopped
 
-HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
+from verify.engine.campaign import HORIZON_MARGIN
 
 
 def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
@@ -155,7 +155,8 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
         for chunk in todo:
             ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
             keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, n_lanes)
-            carry = E.init_carry(start, params, ctx, padding)
+            ideal_s, horizon = horizons(campaign, cm, ideal, cols, n_lanes)
+            carry = E.init_carry(start, params, ctx, padding, horizon)
             carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
             t0 = time.perf_counter()
             if compiled is None:
@@ -179,7 +180,7 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
             timings["boat_steps"] = int(timings["boat_steps"] + rec.end_step.sum())
             tracks = _tracks_table(ids, samples, steps, campaign.dt_s)
             files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
-            table = _scenarios_table(cols, rec, end, cm, campaign, ideal)
+            table = _scenarios_table(cols, rec, end, cm, campaign, ideal_s)
             files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
             done.add(chunk)
             manifest["chunks"]["done"] = sorted(done)
@@ -208,14 +209,20 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
 def _warn_short_horizon(out: Path, campaign, log) -> None:
     """Say when the horizon is shorter than 1.5 x the ideal time of some scenarios: their
     timeouts are the campaign's, not the mission's."""
-    ideal = R.read_scenarios(out, columns=["ideal_time_s"])["ideal_time_s"].to_numpy()
-    short = int(np.sum(campaign.horizon_s < HORIZON_MARGIN * ideal))
+    t = R.read_scenarios(out, columns=["ideal_time_s", "horizon_s"])
+    short = short_horizons(t)
     if short:
         log(
-            f"warning: {campaign.path}: horizon_s: {campaign.horizon_s:g} s is shorter than "
-            f"{HORIZON_MARGIN:g} x the ideal time of {short} of {len(ideal)} scenarios "
-            "(column ideal_time_s): no boat could be sure to arrive in time there"
+            f"warning: {campaign.path}: horizon_s: the horizon is shorter than "
+            f"{HORIZON_MARGIN:g} x the ideal time of {short} of {len(t)} scenarios "
+            "(columns horizon_s, ideal_time_s): no boat could be sure to arrive in time there"
         )
+
+
+def short_horizons(scenarios) -> int:
+    """How many scenarios (a table with horizon_s and ideal_time_s) have a horizon under
+    HORIZON_MARGIN ideal times."""
+    return int(np.sum(scenarios["horizon_s"] < HORIZON_MARGIN * scenarios["ideal_time_s"]))
 
 
 # A signal (see the CLI) only asks: the run stops at the next safe point, after a segment
@@ -264,10 +271,23 @@ def _mission_info(cm) -> dict:
     }
 
 
-def _scenarios_table(cols, rec, end, cm, campaign, ideal) -> pa.Table:
+def horizons(campaign, cm, ideal, cols, n_lanes: int):
+    """(ideal time (s) of each scenario of ``cols``, horizon (steps) of each of the
+    ``n_lanes`` lanes); ``ideal`` is (water route, Polar)."""
+    from verify.engine.ideal import ideal_times
+
+    ideal_s = ideal_times(
+        *ideal, cols["wind_from_deg"], cols["wind_speed_mps"], cm.mission.target_radius_m
+    )
+    steps = np.ceil(campaign.scenario_horizons(ideal_s) / campaign.dt_s - 1e-9)
+    steps = np.minimum(np.nan_to_num(steps, posinf=campaign.horizon_steps), campaign.horizon_steps)
+    pad = np.full(n_lanes - len(steps), campaign.horizon_steps)
+    return ideal_s, np.concatenate([steps, pad]).astype(np.int32)
+
+
+def _scenarios_table(cols, rec, end, cm, campaign, ideal_s) -> pa.Table:
     from model.angles import math_to_bearing
     from verify.engine.causes import classify
-    from verify.engine.ideal import ideal_times
     from verify.engine.simulate import OUTCOMES
     from verify.missions.mission import nearest_site
 
@@ -292,9 +312,8 @@ def _scenarios_table(cols, rec, end, cm, campaign, ideal) -> pa.Table:
     data["pinned_max_s"] = rec.pinned_max.astype(np.float64)
     data["site_returns"] = rec.site_returns.astype(np.int32)
     data["min_target_distance_m"] = rec.min_target.astype(np.float64)
-    data["ideal_time_s"] = ideal_times(
-        *ideal, cols["wind_from_deg"], cols["wind_speed_mps"], cm.mission.target_radius_m
-    )
+    data["ideal_time_s"] = ideal_s
+    data["horizon_s"] = rec.horizon.astype(np.float64) * dt
     data["cause"] = classify(
         data["outcome"],
         data["irons_max_s"],
@@ -431,12 +450,16 @@ def replay_scenario(folder, scenario_id: int):
     row = match.iloc[0].to_dict()
 
     cm = compile_mission(campaign.mission)
+    from verify.engine.ideal import Polar, water_route
+
     ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
-    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, [scenario_id], E.lanes(1, 1))
-    carry = E.init_carry(start, params, ctx, padding)
+    n_lanes = E.lanes(1, 1)
+    keys, params, start, padding, cols = E.prepare_batch(campaign, cm, [scenario_id], n_lanes)
+    _, horizon = horizons(campaign, cm, (water_route(cm), Polar(cm.mission)), cols, n_lanes)
+    carry = E.init_carry(start, params, ctx, padding, horizon)
     block = E.make_replay_block(campaign.block_steps)
     steps, traces, b = campaign.block_steps, [], 0
-    while int(carry.rec.outcome[0]) == E.RUNNING and b * steps < campaign.horizon_steps:
+    while int(carry.rec.outcome[0]) == E.RUNNING and b * steps < int(horizon[0]):
         prev_end = b * steps
         carry, per_step = block(carry, keys, params, ctx, b)
         s = jax.tree.map(lambda a: np.asarray(a)[:, 0], per_step)

@@ -79,6 +79,7 @@ class Record(NamedTuple):
     prev_site: jnp.ndarray  # int32, the site before the current one (-1: none)
     site_returns: jnp.ndarray  # int32, site changes back to the site before (A -> B -> A)
     min_target: jnp.ndarray  # closest approach to the target's centre (m)
+    horizon: jnp.ndarray  # int32, the scenario's horizon (steps): a timeout there
 
 
 class Carry(NamedTuple):
@@ -149,8 +150,11 @@ def _check(boat, checks: Checks):
     return outcome.astype(jnp.int32), clearance
 
 
-def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
-    """Initial state of a batch; ``padding`` marks inert lanes."""
+def init_carry(start, params: SimParams, ctx: Context, padding, horizon_steps=None) -> Carry:
+    """Initial state of a batch; ``padding`` marks inert lanes. ``horizon_steps`` gives
+    each scenario its own horizon (steps, at most the context's); by default the
+    context's. ``params.lookup``, when given, is a per-scenario table ([n, S, ...], the
+    same S as the context's): candidate missions side by side in one batch."""
     sim = sim_init(start, params.controller)
     outcome, clearance = jax.vmap(_check, in_axes=(0, None))(start, ctx.checks)
     # a start that already fails (e.g. jittered onto the shore) ends at step 0
@@ -175,6 +179,11 @@ def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
         prev_site=izero - 1,
         site_returns=izero,
         min_target=jnp.hypot(start.x - ctx.checks.target_x, start.y - ctx.checks.target_y),
+        horizon=jnp.minimum(
+            ctx.horizon_steps if horizon_steps is None else jnp.asarray(horizon_steps, jnp.int32),
+            ctx.horizon_steps,
+        )
+        + izero,
     )
     return Carry(sim, rec)
 
@@ -182,12 +191,13 @@ def init_carry(start, params: SimParams, ctx: Context, padding) -> Carry:
 def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Context, t):
     """One step of one scenario (vmapped): step, checks, record; frozen once ended."""
     sim, rec = carry
-    new, info = step(sim, noise, params._replace(lookup=ctx.lookup), ctx.dt)
+    lookup = ctx.lookup if params.lookup is None else params.lookup
+    new, info = step(sim, noise, params._replace(lookup=lookup), ctx.dt)
     b0, b1 = sim.boat, new.boat
     outcome, clearance = _check(b1, ctx.checks)
     live = rec.outcome == RUNNING
     t1 = t + 1
-    outcome = jnp.where(live & (outcome == RUNNING) & (t1 >= ctx.horizon_steps), TIMEOUT, outcome)
+    outcome = jnp.where(live & (outcome == RUNNING) & (t1 >= rec.horizon), TIMEOUT, outcome)
     closer = clearance < rec.min_clearance
     c = info.control
     site = c.site
@@ -223,6 +233,7 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
         min_target=jnp.minimum(
             rec.min_target, jnp.hypot(b1.x - ctx.checks.target_x, b1.y - ctx.checks.target_y)
         ),
+        horizon=rec.horizon,
     )
     keep = lambda a, b: jnp.where(live, a, b)  # noqa: E731  ended scenarios freeze
     return Carry(jax.tree.map(keep, new, sim), jax.tree.map(keep, stepped, rec))

@@ -127,8 +127,12 @@ def _file_hash(paths) -> str:
     return h.hexdigest()
 
 
-def load_mission(path) -> Mission:
-    """Read and validate a mission file. Raises `InputError` on the first problem."""
+NO_SITES = "no [[sites]]: a mission without sites is input to `sailverify design` only"
+
+
+def load_mission(path, allow_no_sites: bool = False) -> Mission:
+    """Read and validate a mission file. Raises `InputError` on the first problem. A
+    mission without sites is valid only with ``allow_no_sites`` (design places them)."""
     path = Path(path)
     doc = Table(load_toml(path), path)
 
@@ -238,7 +242,9 @@ def load_mission(path) -> Mission:
     target_t.done()
 
     sites, seen_names = [], {}
-    for t in doc.tables("sites", required=True):
+    if not doc.has("sites") and not allow_no_sites:
+        raise doc.error("sites", NO_SITES + ", which places them")
+    for t in doc.tables("sites"):
         name_i = t.string("name", required=True)
         if not name_i.strip():
             raise t.error("name", "must not be empty")
@@ -324,6 +330,8 @@ def nearest_site(points, x, y):
 
 def voronoi_cells(points: np.ndarray, area: Polygon) -> list:
     """The Voronoi cell of each point, clipped to the area (same order as the points)."""
+    if len(points) == 0:
+        return []
     if len(points) == 1:
         return [area]
     regions = shapely.voronoi_polygons(MultiPoint([tuple(p) for p in points]), extend_to=area)
@@ -340,7 +348,7 @@ def compile_mission(m: Mission) -> CompiledMission:
     t0 = time.perf_counter()
     points = np.array([s.point for s in m.sites], dtype=np.float64)
     counts = np.array([len(s.headings_deg) for s in m.sites], dtype=np.int32)
-    headings = np.zeros((len(m.sites), int(counts.max())), dtype=np.float64)
+    headings = np.zeros((len(m.sites), int(counts.max(initial=2))), dtype=np.float64)
     for i, s in enumerate(m.sites):
         headings[i, : counts[i]] = [bearing_to_math(b) for b in s.headings_deg]
     try:

@@ -1,0 +1,323 @@
+"""`sailverify design` and `sailverify repair`: plan, search, write, validate.
+
+Seeds: the search trains on scenarios drawn with its own seed (``--seed``, by default
+the campaign's seed + 1); the validation runs the campaign exactly as its file says,
+with the campaign's seed, which the search never used. So ``sailverify run
+DIR/campaign.toml`` reproduces DIR/validation, and the design is judged on scenarios it
+was not tuned on. The budget bounds the search; the validation run comes after it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from verify.errors import COMMAND_LINE, InputError
+
+TRAINING_SCENARIOS = 96  # scenarios the search trains on (a few chunks' worth of lanes)
+MAX_SITES = 150
+MISSION_FILE, CAMPAIGN_FILE, REPORT_FILE = "mission.toml", "campaign.toml", "design.json"
+
+
+def _check_inputs(campaign_path, out, budget_minutes, seed, force):
+    """Load what design and repair read, refusing bad input before anything is written."""
+    from verify.engine.campaign import load_campaign
+
+    if budget_minutes is not None and not budget_minutes > 0:
+        raise InputError(COMMAND_LINE, "--budget-minutes", f"must be > 0, got {budget_minutes:g}")
+    campaign = load_campaign(campaign_path, allow_no_sites=True)
+    search_seed = campaign.seed + 1 if seed is None else seed
+    if search_seed == campaign.seed:
+        raise InputError(
+            COMMAND_LINE,
+            "--seed",
+            f"must differ from the campaign's seed ({campaign.seed}), which is kept for the "
+            "validation",
+        )
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not force:
+        raise InputError(COMMAND_LINE, "--out", f"{out} is not empty (use --force to replace it)")
+    return campaign, search_seed, out
+
+
+def _sailor(campaign):
+    from verify.design.search import Sailor
+    from verify.missions.mission import compile_mission
+
+    m = campaign.mission
+    cm = compile_mission(m)
+    sailor = Sailor(cm)
+    if not math.isfinite(sailor.route_length()):
+        raise InputError(
+            m.path,
+            "target",
+            "no water path from the start to the target keeps clear of land inside the area "
+            f"(hull margin {m.hull_margin_m:g} m, raster {m.resolution_m:g} m)",
+        )
+    return cm, sailor
+
+
+def _judge(cm, campaign, seed: int, n: int):
+    from verify.design.evaluate import Judge
+    from verify.engine.campaign import sample_columns
+
+    train = dataclasses.replace(campaign, seed=seed)
+    return Judge(cm, train, sample_columns(train, np.arange(n)))
+
+
+def _controller_keys(over: dict) -> dict:
+    """Mission-file [controller] keys for ControllerParams overrides (model units)."""
+    from model.angles import rad_to_deg
+    from verify.missions.mission import CONTROLLER_KEYS
+
+    out = {}
+    for key, (param, _, _) in CONTROLLER_KEYS.items():
+        if param in over:
+            v = over[param]
+            out[key] = float(rad_to_deg(v)) if key.endswith("_deg") else float(v)
+    return out
+
+
+def _write(out: Path, campaign, cm, plan, names, header, note):
+    from verify.design.mission_file import compiled, write_campaign, write_mission
+    from verify.design.search import _sites
+
+    sites = _sites(plan, names)
+    cm = compiled(cm, sites, plan.controller)
+    write_mission(
+        out / MISSION_FILE,
+        campaign.mission.path,
+        cm,
+        sites,
+        _controller_keys(plan.controller),
+        header,
+    )
+    write_campaign(out / CAMPAIGN_FILE, campaign.path, MISSION_FILE, note)
+
+
+def _validate(out: Path, log, quiet: bool, folder: str = "validation"):
+    """Run the written campaign (its own seed) into out/folder, report, gate."""
+    from verify.analysis.gate import gate
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import run_campaign
+
+    campaign = load_campaign(out / CAMPAIGN_FILE)
+    target = out / folder
+    run_campaign(campaign, target, force=True, quiet=quiet, log=log)
+    _report(target)
+    return gate(target), campaign
+
+
+def _report(folder: Path) -> None:
+    from reports.report import build
+    from verify.analysis.stats import analyze
+
+    analyze(folder)
+    build(folder)
+
+
+def _site_rates(folder: Path) -> dict:
+    """Per site (by name): (failures attributed, scenarios that entered, verdict)."""
+    import pandas as pd
+
+    t = pd.read_parquet(folder / "sites.parquet")
+    return {
+        r["name"]: (int(r["failures"]), int(r["entered"]), str(r["verdict"]))
+        for _, r in t.iterrows()
+    }
+
+
+def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, force=False, log=print):
+    """`sailverify design`: returns (exit code, design.json as a dict)."""
+    from verify.design.search import Search, default_spacing, new_plan
+
+    t0 = time.monotonic()
+    campaign, search_seed, out = _check_inputs(campaign_path, out, budget_minutes, seed, force)
+    cm, sailor = _sailor(campaign)
+    m = campaign.mission
+    points, spacing = default_spacing(sailor, campaign, MAX_SITES)
+    given_names = None
+    given_lists = None
+    if m.sites:  # the input's sites are the starting point: kept, the new ones added
+        given_names = [s.name for s in m.sites]
+        given_lists = [list(s.headings_deg) for s in m.sites]
+        mine = np.array([s.point for s in m.sites], float)
+        far = [p for p in points if np.min(np.hypot(*(mine - p).T)) > 0.5 * spacing]
+        points = np.vstack([mine, np.array(far).reshape(-1, 2)])
+        given_lists += [None] * (len(points) - len(mine))
+    log(
+        f"design: {m.name}: {len(points)} sites (route spacing {spacing:.0f} m, route "
+        f"{sailor.route_length() / 1000:.1f} km shore-weighted), training on "
+        f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
+    )
+    plan = new_plan(sailor, points, given_lists)
+    judge = _judge(cm, campaign, search_seed, TRAINING_SCENARIOS)
+    deadline = t0 + 60.0 * budget_minutes
+    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
+    plan = search.run(plan)
+    spent = time.monotonic() - t0
+    names = None
+    if given_names is not None:
+        names = given_names + [f"D{i + 1}" for i in range(len(given_names), len(plan.points))]
+    header = [
+        f"{m.name}: designed by `sailverify design {campaign.path.name}` "
+        f"(search seed {search_seed}, {spent / 60:.1f} min).",
+        "Sites: along the shore-weighted shortest water route and on its flanks, finer in",
+        "narrow water and round the target; headings: for each cell, the ordered list whose",
+        "first sailable heading makes the most good toward the target from all over the cell",
+        "without reaching land (12 deg of steering error allowed), then chosen by the engine.",
+    ]
+    _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
+    result, _ = _validate(out, log, quiet)
+    report = {
+        "command": "design",
+        "campaign": str(campaign.path),
+        "search_seed": search_seed,
+        "validation_seed": campaign.seed,
+        "budget_s": 60.0 * budget_minutes,
+        "search_s": round(spent, 1),
+        "training_scenarios": TRAINING_SCENARIOS,
+        "route_spacing_m": round(spacing, 1),
+        "sites": len(plan.points),
+        "scenario_runs": judge.evaluations,
+        "engine_s": round(judge.engine_s, 1),
+        "rounds": search.rounds,
+        "controller": _controller_keys(plan.controller),
+        "validation": _validation_summary(out / "validation", result),
+    }
+    _write_json(out / REPORT_FILE, report)
+    return (0 if result["pass"] else 1), report
+
+
+def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, force=False, log=print):
+    """`sailverify repair`: returns (exit code, design.json as a dict)."""
+    from verify.design.search import Search, new_plan
+
+    t0 = time.monotonic()
+    campaign, search_seed, out = _check_inputs(campaign_path, out, budget_minutes, seed, force)
+    m = campaign.mission
+    if not m.sites:
+        raise InputError(m.path, "sites", "a mission without sites has nothing to repair: use design")
+    cm, sailor = _sailor(campaign)
+    names = [s.name for s in m.sites]
+    given = [list(s.headings_deg) for s in m.sites]
+    points = np.array([s.point for s in m.sites], float)
+    # which sites are ok, from the training scenarios (never the validation's)
+    probe = new_plan(sailor, points, given)
+    judge = _judge(cm, campaign, search_seed, TRAINING_SCENARIOS)
+    deadline = t0 + 60.0 * budget_minutes
+    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
+    cost, res = search.evaluate(probe)
+    blame = search._blame(probe, cost, res)
+    fixed = blame <= 0
+    log(
+        f"repair: {m.name}: {int((~fixed).sum())} of {len(names)} sites have failures in "
+        f"{TRAINING_SCENARIOS} training scenarios (seed {search_seed}): "
+        + (", ".join(n for n, f in zip(names, fixed, strict=True) if not f) or "none")
+    )
+    plan = new_plan(sailor, points, given, fixed)
+    # headings first; splitting only once no heading change helps (Search.run's order)
+    plan = search.run(plan)
+    spent = time.monotonic() - t0
+    all_names = names + [f"R{i + 1}" for i in range(len(names), len(plan.points))]
+    header = [
+        f"{m.name}: repaired by `sailverify repair {campaign.path.name}` "
+        f"(search seed {search_seed}, {spent / 60:.1f} min) from {m.path.name}.",
+        "Sites without failures in the training scenarios are kept as they were.",
+    ]
+    _write(out, campaign, cm, plan, all_names, header, f"the campaign of {campaign.path}, repaired")
+    # before and after on the same fresh seed (the campaign's own)
+    before = out / "before"
+    from verify.analysis.gate import gate
+    from verify.engine.runner import run_campaign
+
+    run_campaign(campaign, before, force=True, quiet=quiet, log=log)
+    _report(before)
+    gate(before)
+    result, _ = _validate(out, log, quiet)
+    rates_before, rates_after = _site_rates(before), _site_rates(out / "validation")
+    changes = []
+    for i, name in enumerate(all_names):
+        old = given[i] if i < len(given) else None
+        new = plan.lists()[i]
+        b, a = rates_before.get(name), rates_after.get(name)
+        what = (
+            "added (split)"
+            if old is None
+            else ("headings " + _fmt(old) + " -> " + _fmt(new) if old != new else "unchanged")
+        )
+        changes.append(
+            {
+                "site": name,
+                "change": what,
+                "before": _rate(b),
+                "after": _rate(a),
+                "verdict_before": b[2] if b else None,
+                "verdict_after": a[2] if a else None,
+            }
+        )
+        if what != "unchanged" or (b and b[2] != "ok"):
+            log(
+                f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
+                f" ({b[2] if b else 'new'} -> {a[2] if a else '?'})"
+            )
+    report = {
+        "command": "repair",
+        "campaign": str(campaign.path),
+        "search_seed": search_seed,
+        "validation_seed": campaign.seed,
+        "budget_s": 60.0 * budget_minutes,
+        "search_s": round(spent, 1),
+        "training_scenarios": TRAINING_SCENARIOS,
+        "sites": len(plan.points),
+        "scenario_runs": judge.evaluations,
+        "engine_s": round(judge.engine_s, 1),
+        "rounds": search.rounds,
+        "controller": _controller_keys(plan.controller),
+        "changes": changes,
+        "before": _validation_summary(before, None),
+        "validation": _validation_summary(out / "validation", result),
+    }
+    _write_json(out / REPORT_FILE, report)
+    return (0 if result["pass"] else 1), report
+
+
+def _fmt(h) -> str:
+    return "[" + ", ".join(f"{x:g}" for x in h) + "]"
+
+
+def _rate(r):
+    return None if r is None else {"failures": r[0], "entered": r[1]}
+
+
+def _rate_text(r) -> str:
+    if r is None:
+        return "-"
+    return f"{r[0]}/{r[1]}" + (f" ({100 * r[0] / r[1]:.1f} %)" if r[1] else "")
+
+
+def _validation_summary(folder: Path, gate_result) -> dict:
+    s = json.loads((folder / "summary.json").read_text())
+    o = s["outcomes"]
+    out = {
+        "folder": str(folder),
+        "scenarios": s["scenarios"],
+        "reached": o["reached"],
+        "collision": o["collision"],
+        "unsafe_sites": s["unsafe_sites"],
+    }
+    if gate_result is not None:
+        out["gate"] = {"pass": gate_result["pass"], "checks": gate_result["checks"]}
+    return out
+
+
+def _write_json(path: Path, data) -> None:
+    from verify.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, default=float))

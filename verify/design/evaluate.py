@@ -1,0 +1,138 @@
+"""The engine as the judge of candidate missions: many candidates in one batch.
+
+A candidate is a heading table for the design's fixed reference points (and, where
+asked, controller settings). Each lane of a batch is one (candidate, scenario) pair with
+its own lookup table (`verify.engine.simulate.init_carry`); lanes of the same scenario
+draw the same noise (its id's streams), so candidates are compared on common random
+numbers and a difference between two candidates is the candidates', not the dice's.
+
+A scenario that never enters a site's cell behaves the same whatever that site's
+headings are (the controller reads only the current site's row of the table): so a
+candidate that changes only some sites needs running only on the scenarios that visited
+them, and its score elsewhere is the base's. `Judge.score_change` uses that.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from model.angles import bearing_to_math
+
+# score of one scenario: what a failure costs (a collision or leaving the area is far
+# worse than arriving late), plus a small term for the time taken over the ideal time
+COST = {"reached": 0.0, "timeout": 1.0, "collision": 20.0, "escaped": 20.0, "numerical": 20.0}
+TIME_WEIGHT = 0.02  # per ideal time taken
+
+
+def heading_table(lists, width: int | None = None):
+    """([S, H] headings in radians, padded; [S] counts) from per-site compass lists."""
+    width = width or max(len(h) for h in lists)
+    out = np.zeros((len(lists), width))
+    for i, h in enumerate(lists):
+        out[i, : len(h)] = [bearing_to_math(b) for b in h]
+    return out, np.array([len(h) for h in lists], np.int32)
+
+
+@dataclass
+class Judge:
+    """Runs lanes of (heading table, controller overrides, scenario) through the engine.
+
+    ``cols`` are the training scenarios (sampled from the campaign with the search's own
+    seed); every batch is padded to a multiple of ``lane_block`` lanes so that batches
+    of one size reuse the compiled program.
+    """
+
+    cm: object  # CompiledMission with the design's reference points
+    campaign: object
+    cols: dict
+    lane_block: int = 128
+    evaluations: int = 0  # candidate-scenario runs so far
+    engine_s: float = 0.0
+    _compiled: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        from verify.engine.ideal import Polar, water_route
+
+        self.ideal = (water_route(self.cm), Polar(self.cm.mission))
+
+    @property
+    def n(self) -> int:
+        return len(self.cols["scenario_id"])
+
+    def run(self, tables, scenarios, controller=None):
+        """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]),
+        ``scenarios`` the row of ``cols`` of each lane, ``controller`` an optional list
+        of {param: value} per lane. Returns a dict of per-lane arrays (outcome names,
+        end_time_s, ideal_time_s, time_in_site [lanes, S])."""
+        import jax
+
+        from model.controller import make_lookup
+        from verify.engine import simulate as E
+        from verify.engine.runner import _shardings, horizons
+
+        n = len(scenarios)
+        devices = jax.devices()
+        block = self.lane_block * len(devices)
+        lanes = int(math.ceil(n / block) * block)
+        rows = np.concatenate([scenarios, np.repeat(scenarios[-1:], lanes - n)])
+        cols = {k: np.asarray(v)[rows] for k, v in self.cols.items()}
+        ids = cols["scenario_id"]
+        keys, params, start, padding, _ = E.prepare_batch(
+            self.campaign, self.cm, ids, lanes, cols=cols
+        )
+        padding = np.arange(lanes) >= n
+        width = max(t[0].shape[1] for t in tables)
+        heads = np.zeros((lanes, len(self.cm.points), width))
+        counts = np.zeros((lanes, len(self.cm.points)), np.int32)
+        for k in range(lanes):
+            h, c = tables[min(k, n - 1)]
+            heads[k, :, : h.shape[1]], counts[k] = h, c
+        points = np.broadcast_to(self.cm.points, (lanes, *self.cm.points.shape))
+        params = params._replace(lookup=make_lookup(points, heads, counts))
+        if controller is not None:
+            cp, over = params.controller, {}
+            for name in sorted({k for c in controller for k in c}):
+                arr = np.array(getattr(cp, name))
+                for k, c in enumerate(controller):
+                    if name in c:
+                        arr[k] = c[name]
+                over[name] = arr
+            params = params._replace(controller=cp._replace(**over))
+        ideal_s, horizon = horizons(self.campaign, self.cm, self.ideal, cols, lanes)
+        ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
+        carry = E.init_carry(start, params, ctx, padding, horizon)
+        shard, replicate = _shardings(devices)
+        carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
+        ctx = jax.device_put(ctx, replicate)
+        steps = self.campaign.block_steps
+        key = (lanes, width)
+        if key not in self._compiled:
+            self._compiled[key] = E.make_segment(steps).lower(carry, keys, params, ctx, 0).compile()
+        t0 = time.perf_counter()
+        carry, _ = E.run_to_end(
+            self._compiled[key], carry, keys, params, ctx, int(horizon[:n].max()), steps, n
+        )
+        self.engine_s += time.perf_counter() - t0
+        self.evaluations += n
+        rec = jax.tree.map(lambda a: np.asarray(a)[:n], carry.rec)
+        boat = jax.tree.map(lambda a: np.asarray(a)[:n], carry.sim.boat)
+        return {
+            "end_x_m": boat.x,
+            "end_y_m": boat.y,
+            "outcome": np.array([E.OUTCOMES.get(int(o), "timeout") for o in rec.outcome]),
+            "end_time_s": rec.end_step * self.campaign.dt_s,
+            "ideal_time_s": ideal_s[:n],
+            "time_in_site": rec.time_in_site,
+            "min_clearance_m": rec.min_clearance,
+        }
+
+    def lane_cost(self, res) -> np.ndarray:
+        """Cost of each lane (see COST, TIME_WEIGHT)."""
+        base = np.array([COST[o] for o in res["outcome"]])
+        ideal = np.where(np.isfinite(res["ideal_time_s"]), res["ideal_time_s"], np.inf)
+        late = np.where(res["outcome"] == "reached", res["end_time_s"] / ideal, 0.0)
+        return base + TIME_WEIGHT * np.nan_to_num(late)

@@ -1,0 +1,243 @@
+"""Where a designed mission's sites go and which headings they get: the sailor's part.
+
+Everything here is geometry on the mission's clearance raster, no engine:
+
+* A cost to go (`Field`): the length of the shortest water path from every raster node to
+  the target, each metre weighed up near the shore (``1 + SHORE_PENALTY`` times at the
+  shore, falling to 1 at ``shore_scale`` metres off it), so that its descent keeps to the
+  middle of a channel and points off a nearby shore.
+* Sites (`place_sites`): a greedy variable-spacing placement over the water that can
+  reach the target. The spacing is finest along the route (where the start's and the
+  target's costs add up to little more than the route's), grows away from it, and never
+  exceeds the local clearance, so that a cell does not reach across land to another
+  shore or span two channels; a site at the target and a ring round it send a boat that
+  misses the circle back to it.
+* Headings (`heading_scores`, `best_lists`): for every site and every candidate heading
+  (every ``HEADING_STEP_DEG``), how safe it is from points all over the cell (sailed
+  within +-``STEERING_ERROR_DEG``, it must leave the cell before it comes within the
+  hull margin plus a raster cell of land or of the area's edge) and how much it makes
+  good on the cost to go; for every wind on a 5 degree grid, how fast that is (the
+  polar's speed at that angle off the wind, nothing inside the no-go zone and a margin).
+  An ordered list is worth, for each wind, what its first sailable heading is worth (the
+  controller takes the headings in order until one holds its course): the best lists
+  of three are the site's candidates, from which the engine then chooses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from model.angles import bearing_to_math
+
+SHORE_PENALTY = 3.0  # extra cost per metre at the shore (falls to 0 at shore_scale)
+HEADING_STEP_DEG = 10.0  # candidate headings: every 10 degrees
+STEERING_ERROR_DEG = 12.0  # a heading must be safe when steered this far off (the audit's)
+SAIL_MARGIN_DEG = 8.0  # a heading this close to the no-go zone counts as unsailable
+WIND_STEP_DEG = 5.0
+FAR_SPACING = 6.0  # far from the route, sites are up to this many route spacings apart
+UNSAFE = -10.0  # worth of a heading that can reach land, per unit of unsafe fraction
+NONE_SAILABLE = -5.0  # worth of a wind for which no heading of the list can be sailed
+TRY_COST = 0.05  # worth lost for each unsailable heading tried before the one that holds
+
+
+@dataclass(frozen=True)
+class Field:
+    """A scalar field on the raster's nodes (node (i, j) at x0 + i res, y0 + j res)."""
+
+    values: np.ndarray  # [ny, nx]
+    x0: float
+    y0: float
+    res: float
+
+    def at(self, x, y) -> np.ndarray:
+        """Value at the nearest node (inf outside the raster)."""
+        ny, nx = self.values.shape
+        i = np.rint((np.asarray(x) - self.x0) / self.res).astype(np.int64)
+        j = np.rint((np.asarray(y) - self.y0) / self.res).astype(np.int64)
+        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+        v = self.values[np.clip(j, 0, ny - 1), np.clip(i, 0, nx - 1)]
+        return np.where(inside, v, np.inf if v.dtype.kind == "f" else -1)
+
+    def xy(self) -> tuple[np.ndarray, np.ndarray]:
+        ny, nx = self.values.shape
+        return np.meshgrid(self.x0 + self.res * np.arange(nx), self.y0 + self.res * np.arange(ny))
+
+
+def clearance(cm) -> Field:
+    """Distance (m) to the nearer of land and the area's edge, at each node."""
+    v = np.minimum(np.asarray(cm.land_sdf.values), np.asarray(cm.area_sdf.values))
+    return Field(v, float(cm.land_sdf.x0), float(cm.land_sdf.y0), float(cm.land_sdf.res))
+
+
+def shore_scale(cm) -> float:
+    """How far off the shore the cost to go stops caring (m): a tenth of the straight
+    distance from start to target, between 4 raster cells and 500 m."""
+    d = math.dist(cm.mission.start, cm.mission.target)
+    return float(np.clip(0.1 * d, 4.0 * cm.mission.resolution_m, 500.0))
+
+
+def cost_to_go(cm, source, penalty: float = SHORE_PENALTY) -> Field:
+    """Shore-weighted water distance (m) from ``source`` (a point, m) to every node; inf
+    where no water path leads (or on land)."""
+    from verify.engine.ideal import water_graph
+
+    clear = clearance(cm)
+    scale = shore_scale(cm)
+    cost = 1.0 + penalty * np.clip(1.0 - clear.values / scale, 0.0, 1.0) ** 2
+    g = water_graph(cm, cost)
+    d = dijkstra(g.graph, directed=False, indices=g.node(source))
+    return Field(d.reshape(g.ok.shape), g.x0, g.y0, g.res)
+
+
+def place_sites(cm, to_target: Field, from_start: Field, spacing_m: float) -> np.ndarray:
+    """[S, 2] reference points (m): the target first, then greedily over the reachable
+    water (clear of the hull margin by two raster cells), nearest the route first; a
+    candidate is taken when no site is nearer than the local spacing: ``spacing_m`` on
+    the route, growing with the detour through the point, at most the clearance there
+    (but not under 3 raster cells), and finer near the target."""
+    m = cm.mission
+    clear = clearance(cm)
+    res = clear.res
+    stride = max(1, int(spacing_m / (3.0 * res)))
+    xs, ys = clear.xy()
+    sl = (slice(None, None, stride), slice(None, None, stride))
+    x, y = xs[sl].ravel(), ys[sl].ravel()
+    c = clear.values[sl].ravel()
+    dt, ds = to_target.values[sl].ravel(), from_start.values[sl].ravel()
+    route_len = float(to_target.at(*m.start))
+    keep = np.isfinite(dt) & (c > m.hull_margin_m + 2.0 * res)
+    x, y, c, dt, ds = x[keep], y[keep], c[keep], dt[keep], ds[keep]
+    detour = np.where(np.isfinite(ds), ds + dt - route_len, 4.0 * route_len)
+    s = spacing_m * (1.0 + np.clip(detour / (3.0 * spacing_m), 0.0, FAR_SPACING - 1.0))
+    s = np.minimum(s, np.maximum(c, 3.0 * res))
+    to_target_m = np.hypot(x - m.target[0], y - m.target[1])
+    near_target = np.maximum(m.target_radius_m, 0.6 * to_target_m)
+    s = np.minimum(s, np.maximum(near_target, 3.0 * res))
+    order = np.argsort(detour + 1e-3 * to_target_m, kind="stable")
+    cell = float(np.max(s))
+    grid: dict[tuple[int, int], list[int]] = {}
+    pts: list[tuple[float, float]] = []
+
+    def free(px, py, r):
+        gi, gj = int(px // cell), int(py // cell)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                for k in grid.get((gi + di, gj + dj), ()):
+                    if (pts[k][0] - px) ** 2 + (pts[k][1] - py) ** 2 < r * r:
+                        return False
+        return True
+
+    def add(px, py):
+        grid.setdefault((int(px // cell), int(py // cell)), []).append(len(pts))
+        pts.append((float(px), float(py)))
+
+    add(*m.target)
+    for k in order:
+        if free(x[k], y[k], s[k]):
+            add(x[k], y[k])
+    return np.array(pts)
+
+
+def owners(points, field: Field) -> np.ndarray:
+    """[ny, nx] index of the nearest reference point of every node (the Voronoi cell)."""
+    from scipy.spatial import cKDTree
+
+    xs, ys = field.xy()
+    _, idx = cKDTree(points).query(np.column_stack([xs.ravel(), ys.ravel()]))
+    return idx.reshape(xs.shape)
+
+
+def cell_samples(i: int, points, owner: np.ndarray, clear: Field, margin: float, n: int = 64):
+    """Up to ``n`` water points (m) spread over cell i (its reference point first)."""
+    jj, ii = np.nonzero((owner == i) & (clear.values > margin))
+    if len(ii) > n - 1:
+        pick = np.linspace(0, len(ii) - 1, n - 1).round().astype(int)
+        jj, ii = jj[pick], ii[pick]
+    xy = np.column_stack([clear.x0 + clear.res * ii, clear.y0 + clear.res * jj])
+    return np.vstack([points[i], xy])
+
+
+@dataclass(frozen=True)
+class HeadingScores:
+    """For one site: candidate headings, their safety and their worth for each wind."""
+
+    headings_deg: np.ndarray  # [H] compass bearings
+    safe: np.ndarray  # [H] fraction of (cell point, steering error) pairs that stay clear
+    progress: np.ndarray  # [H] cost to go made good per metre sailed (about -1 .. 1)
+    sailable: np.ndarray  # [H, W] bool: outside the no-go zone and its margin
+    worth: np.ndarray  # [H, W] speed (of the fastest) x progress, less UNSAFE x unsafe fraction
+
+
+def polar_speed(mission):
+    """The steady speed as a fraction of the fastest, as a function of the angle off the
+    wind (deg); the paper's model makes it the same at every wind speed."""
+    from verify.engine.ideal import Polar
+
+    p = Polar(mission)
+    twa, rel = np.degrees(p.theta), p.speed / np.max(p.speed)
+    return lambda a: np.interp(np.abs(a), twa, rel, left=0.0, right=rel[-1])
+
+
+def heading_scores(cm, i, points, owner, clear: Field, to_target: Field, no_go_deg, speed):
+    """`HeadingScores` of site i of ``points`` (cells from ``owner``); ``speed`` is
+    `polar_speed` of the mission."""
+    m = cm.mission
+    margin = m.hull_margin_m + clear.res
+    samples = cell_samples(i, points, owner, clear, margin)
+    radius = float(np.max(np.hypot(*(samples - points[i]).T))) + clear.res
+    steps = np.arange(0.0, 2.0 * radius + clear.res, 0.5 * clear.res)
+    headings = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    errs = np.array([-STEERING_ERROR_DEG, 0.0, STEERING_ERROR_DEG])
+    th = bearing_to_math(headings[:, None] + errs[None, :])  # [H, E]
+    ux, uy = np.cos(th), np.sin(th)
+    # [H, E, P, K] points along each ray
+    qx = samples[None, None, :, 0, None] + ux[..., None, None] * steps
+    qy = samples[None, None, :, 1, None] + uy[..., None, None] * steps
+    inside = Field(owner, clear.x0, clear.y0, clear.res).at(qx, qy) == i
+    in_target = np.hypot(qx - m.target[0], qy - m.target[1]) <= m.target_radius_m
+    # the stretch of the ray before it first leaves the cell (or reaches the target)
+    before = np.cumprod(inside & ~in_target, axis=-1).astype(bool)
+    bad = before & (clear.at(qx, qy) <= margin)
+    safe = 1.0 - bad.any(axis=-1).mean(axis=(1, 2))
+    look = max(0.5 * radius, 4.0 * clear.res)
+    u0x, u0y = ux[:, 1, None], uy[:, 1, None]
+    d0 = to_target.at(samples[:, 0], samples[:, 1])[None, :]
+    d1 = to_target.at(samples[None, :, 0] + look * u0x, samples[None, :, 1] + look * u0y)
+    made = np.clip(np.where(np.isfinite(d1), d0 - d1, -2.0 * look) / look, -2.0, 2.0)
+    progress = np.mean(np.where(np.isfinite(d0), made, 0.0), axis=1)
+    winds = np.arange(0.0, 360.0, WIND_STEP_DEG)
+    off = np.abs((headings[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)  # TWA
+    sailable = off > no_go_deg + SAIL_MARGIN_DEG
+    worth = speed(off) * progress[:, None] + UNSAFE * (1.0 - safe[:, None])
+    return HeadingScores(headings, safe, progress, sailable, worth)
+
+
+def list_worth(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
+    """Mean worth over the wind grid of ordered heading lists ([T, L] indices into the
+    candidates): for each wind, the worth of the first sailable heading of the list,
+    less TRY_COST for each heading tried before it; NONE_SAILABLE if none is."""
+    value = np.full((lists.shape[0], hs.sailable.shape[1]), NONE_SAILABLE)
+    for k in range(lists.shape[1] - 1, -1, -1):  # the first sailable one wins: go backward
+        s = hs.sailable[lists[:, k]]
+        value = np.where(s, hs.worth[lists[:, k]] - TRY_COST * k, value)
+    return value.mean(axis=1)
+
+
+def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: float = 30.0):
+    """The ``n`` best ordered lists of ``length`` candidate headings, at least
+    ``min_gap_deg`` apart: ([n, length] compass bearings, [n] worths), best first."""
+    h = len(hs.headings_deg)
+    # only headings that are some use: safe enough, and not losing ground
+    useful = np.nonzero((hs.safe >= 0.5) | (hs.safe == hs.safe.max()))[0]
+    idx = np.array(np.meshgrid(*[useful] * length, indexing="ij")).reshape(length, -1).T
+    gap = HEADING_STEP_DEG * np.abs((idx[:, :, None] - idx[:, None, :] + h // 2) % h - h // 2)
+    off_diag = ~np.eye(length, dtype=bool)
+    ok = np.all(np.where(off_diag, gap >= min_gap_deg, True), axis=(1, 2))
+    idx = idx[ok]
+    w = list_worth(hs, idx)
+    top = np.argsort(-w, kind="stable")[:n]
+    return hs.headings_deg[idx[top]], w[top]

@@ -1,0 +1,142 @@
+"""A designed mission: in memory (for the engine) and as an ordinary mission file.
+
+The file keeps every table of the input mission as it was written (map, area, start,
+target, boat), replaces the sites, writes the controller settings the search chose, and
+says in a comment above each site why it is there and what its headings are for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from verify.design.evaluate import heading_table
+from verify.missions.mission import Site, voronoi_cells
+from verify.missions.tomlread import load_toml
+
+
+@dataclasses.dataclass
+class DesignedSite:
+    name: str
+    point: tuple[float, float]  # local metric frame (m)
+    headings_deg: list[float]  # compass bearings, in order
+    why: str  # one line for the file
+
+
+def compiled(cm, sites: list[DesignedSite], controller=None):
+    """The compiled mission ``cm`` with these sites (and controller settings), reusing its
+    rasters (they do not depend on the sites)."""
+    m = cm.mission
+    proj = _projection(m)
+    new_sites = tuple(
+        Site(s.name, tuple(s.point), tuple(s.headings_deg), _given(proj, s.point)) for s in sites
+    )
+    mission = dataclasses.replace(
+        m,
+        sites=new_sites,
+        controller=m.controller._replace(**(controller or {})),
+    )
+    points = np.array([s.point for s in sites], float)
+    headings, counts = heading_table([s.headings_deg for s in sites])
+    return dataclasses.replace(
+        cm,
+        mission=mission,
+        points=points,
+        headings=headings,
+        counts=counts,
+        cells=tuple(voronoi_cells(points, m.area)),
+    )
+
+
+def _projection(m):
+    if m.frame != "lonlat":
+        return None
+    from verify.missions.geography import Projection
+
+    return Projection(*m.origin)
+
+
+def _given(proj, p):
+    if proj is None:
+        return (float(p[0]), float(p[1]))
+    lon, lat = proj.to_geo(p[0], p[1])
+    return (float(lon), float(lat))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else "nan"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _table(name: str, data: dict) -> list[str]:
+    return [f"[{name}]", *(f"{k} = {_toml_value(v)}" for k, v in data.items()), ""]
+
+
+def write_mission(path: Path, source: Path, cm, sites, controller: dict, header: list[str]):
+    """Write the designed mission to ``path`` (atomically), copying the land file that the
+    ``source`` mission names beside it; ``controller`` holds the mission file's
+    [controller] keys to set; ``header`` the opening comment lines."""
+    from verify.atomic import atomic_path
+
+    doc = load_toml(source)
+    land = doc.get("map", {}).get("land")
+    if land is not None:  # copied beside the new mission file, by its bare name
+        doc["map"] = {**doc["map"], "land": Path(land).name}
+    proj = _projection(cm.mission)
+    digits = 6 if proj is not None else 1
+    lines = [f"# {h}" if h else "#" for h in header] + [""]
+    for name in ("mission", "map", "area", "start", "target", "boat"):
+        if name in doc:
+            lines += _table(name, doc[name])
+    ctrl = dict(doc.get("controller", {}))
+    ctrl.update(controller)
+    if ctrl:
+        lines += _table("controller", ctrl)
+    for s in sites:
+        given = _given(proj, s.point)
+        lines += [
+            f"# {s.why}",
+            "[[sites]]",
+            f"name = {_toml_value(s.name)}",
+            f"point = [{given[0]:.{digits}f}, {given[1]:.{digits}f}]",
+            f"headings_deg = {_toml_value([float(round(h, 1)) for h in s.headings_deg])}",
+            "",
+        ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if land is not None:
+        src, dst = (source.parent / land).resolve(), path.parent / Path(land).name
+        if src != dst.resolve():
+            with atomic_path(dst) as tmp:
+                shutil.copyfile(src, tmp)
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines))
+
+
+def write_campaign(path: Path, source: Path, mission_name: str, note: str) -> None:
+    """The input campaign file pointed at the designed mission (its text kept, so that its
+    comments stay), atomically."""
+    import re
+
+    from verify.atomic import atomic_path
+
+    text = source.read_text()
+    text, n = re.subn(
+        r'(?m)^(\s*mission\s*=\s*)"[^"]*"', lambda mo: f'{mo.group(1)}"{mission_name}"', text
+    )
+    if n != 1:
+        raise ValueError(f"{source}: cannot find the campaign's mission key")
+    with atomic_path(path) as tmp:
+        tmp.write_text(f"# {note}\n{text}")

@@ -1,0 +1,375 @@
+"""The search: improve a plan's headings (and controller timings, and sites) with the
+engine as the judge, on training scenarios drawn with the search's own seed.
+
+A `Plan` holds the reference points and, for every site, its candidate heading lists
+(from `verify.design.layout`, best first by the offline score) and which one is chosen.
+Each round (coordinate descent over the discrete choices):
+
+1. the plan is run on every training scenario (one lane each), which gives every
+   scenario's cost (`verify.design.evaluate.COST`) and the sites it visited;
+2. the sites are ranked by the cost of the failed scenarios that visited them (a
+   collision's or escape's own cell counts double); for the worst ones, each untried
+   alternative list is run on exactly the scenarios that visited the site (the others
+   cannot change, see `verify.design.evaluate`), all in one batch;
+3. every site's best improving alternative is applied; when the improvements together do
+   worse than the best one alone (two changed sites seen by the same boats), only that
+   one is kept.
+
+Around the heading rounds: once, a few settings of the course check and the rudder are
+tried on every training scenario (``CONTROLLER_TRIES``); and a site whose failures no
+alternative list removes is split: a new site goes where its boats failed, with its own
+candidate lists (``allow_split``). The search stops at its deadline or when nothing is
+left to try.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verify.design import layout as L
+from verify.design.evaluate import Judge, heading_table
+
+# controller settings tried once (mission-file units in the names, model units in the values)
+CONTROLLER_TRIES = (
+    {"check_grace": 60.0},
+    {"check_grace": 90.0},
+    {"check_window": 20.0},
+    {"rudder_gain": 2.0},
+    {"rudder_gain": 4.0},
+)
+MAX_LANES = 768  # lanes of one batch of alternatives (several compiled sizes cost compile time)
+ALTERNATIVES = 6  # candidate lists kept per site
+
+
+@dataclass
+class Plan:
+    points: np.ndarray  # [S, 2] reference points (m)
+    options: list  # per site: list of candidate heading lists (compass deg), best first
+    choice: np.ndarray  # [S] int: the option chosen for each site
+    why: list  # per site: why it is there (for the mission file)
+    fixed: np.ndarray  # [S] bool: sites the search must leave alone (repair)
+    controller: dict = field(default_factory=dict)  # ControllerParams overrides
+
+    def lists(self):
+        return [self.options[i][int(c)] for i, c in enumerate(self.choice)]
+
+    def table(self, choice=None):
+        c = self.choice if choice is None else choice
+        return heading_table([self.options[i][int(k)] for i, k in enumerate(c)], 4)
+
+
+class Sailor:
+    """The offline geometry of one mission: cost to go, clearance, polar, no-go angle."""
+
+    def __init__(self, cm):
+        from model.polar import no_go_angle
+
+        m = cm.mission
+        self.cm = cm
+        self.to_target = L.cost_to_go(cm, m.target)
+        self.from_start = L.cost_to_go(cm, m.start)
+        self.clear = L.clearance(cm)
+        self.speed = L.polar_speed(m)
+        cp = m.controller
+        self.no_go_deg = math.degrees(
+            no_go_angle(1.0, m.boat, cp.rudder_max, cp.sheet_min, cp.sheet_max)
+        )
+
+    def route_length(self) -> float:
+        """Shore-weighted water distance from the start to the target (m; inf: none)."""
+        return float(self.to_target.at(*self.cm.mission.start))
+
+    def options(self, points, sites=None):
+        """Candidate heading lists of ``sites`` (default all) of ``points``."""
+        owner = L.owners(points, self.clear)
+        out = []
+        for i in range(len(points)) if sites is None else sites:
+            hs = L.heading_scores(
+                self.cm, i, points, owner, self.clear, self.to_target, self.no_go_deg, self.speed
+            )
+            lists, _ = L.best_lists(hs, ALTERNATIVES)
+            out.append([[float(h) for h in row] for row in lists])
+        return out
+
+
+def default_spacing(sailor: Sailor, campaign, max_sites: int) -> tuple[np.ndarray, float]:
+    """Reference points for a mission from scratch, and the route spacing used.
+
+    A cell must be large enough for the controller to judge a heading in it: the route
+    spacing is the distance a boat sails at the campaign's mean wind speed (a typical
+    point of the polar) in half of the course check's grace and window, at least 6
+    raster cells; it is coarsened until there are at most ``max_sites`` sites.
+    """
+    m = sailor.cm.mission
+    cp = m.controller
+    wind = campaign.dists.get("wind_speed_mps")
+    a = float(np.mean(wind.values)) if wind is not None else 0.3
+    from verify.engine.ideal import Polar
+
+    v = a * float(np.median(Polar(m).speed))
+    spacing = max(0.5 * v * (cp.check_grace + cp.check_window), 6.0 * m.resolution_m)
+    while True:
+        pts = L.place_sites(sailor.cm, sailor.to_target, sailor.from_start, spacing)
+        if len(pts) <= max_sites:
+            return pts, spacing
+        spacing *= 1.2
+
+
+def new_plan(sailor: Sailor, points, given=None, fixed=None) -> Plan:
+    """A plan over ``points``; ``given`` heading lists (per site, or None) come first
+    among the options of their sites (the mission's own, for repair)."""
+    options = sailor.options(points)
+    why = []
+    m = sailor.cm.mission
+    for i, p in enumerate(points):
+        if given is not None and given[i] is not None:
+            options[i] = [list(given[i])] + [o for o in options[i] if o != list(given[i])]
+            why.append("kept from the input mission")
+        elif math.dist(p, m.target) < 1e-6:
+            why.append("at the target: its cell sends boats that miss the circle back")
+        else:
+            why.append(f"{sailor.to_target.at(*p):.0f} m (shore-weighted) from the target")
+    n = len(points)
+    return Plan(
+        np.asarray(points, float),
+        options,
+        np.zeros(n, int),
+        why,
+        np.zeros(n, bool) if fixed is None else np.asarray(fixed, bool),
+    )
+
+
+@dataclass
+class Search:
+    """Runs the rounds; ``log`` gets one progress line per round."""
+
+    judge: Judge
+    sailor: Sailor
+    deadline: float  # time.monotonic() at which to stop
+    log: object = print
+    allow_split: bool = True
+    max_sites: int = 200
+    rounds: list = field(default_factory=list)
+    started: float = field(default_factory=time.monotonic)
+
+    def evaluate(self, plan: Plan):
+        from verify.design.mission_file import compiled
+
+        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)
+        n = self.judge.n
+        res = self.judge.run([plan.table()] * n, np.arange(n), [plan.controller] * n)
+        return self.judge.lane_cost(res), res
+
+    def _say(self, phase: str, plan: Plan, cost, note: str = ""):
+        left = max(0.0, self.deadline - time.monotonic())
+        score = float(np.mean(cost))
+        self.rounds.append(
+            {
+                "phase": phase,
+                "elapsed_s": round(time.monotonic() - self.started, 1),
+                "score": round(score, 4),
+                "evaluations": self.judge.evaluations,
+                "sites": len(plan.points),
+                "note": note,
+            }
+        )
+        self.log(
+            f"design: {phase}: score {score:.3f} (mean cost per training scenario), "
+            f"{self.judge.evaluations} scenario runs, {len(plan.points)} sites, "
+            f"{left / 60:.1f} min left{'; ' + note if note else ''}"
+        )
+
+    def time_left(self) -> bool:
+        return time.monotonic() < self.deadline
+
+    def run(self, plan: Plan) -> Plan:
+        cost, res = self.evaluate(plan)
+        self._say("start", plan, cost)
+        tried: dict[int, set] = {}
+        controller_done = False
+        while self.time_left():
+            plan, cost, res, changed = self._heading_round(plan, cost, res, tried)
+            if changed or not self.time_left():
+                continue
+            if not controller_done:
+                controller_done = True
+                plan, cost, res = self._controller_round(plan, cost, res)
+                tried.clear()
+                continue
+            if self.allow_split and len(plan.points) < self.max_sites:
+                split = self._split(plan, cost, res, tried)
+                if split is not None:
+                    plan = split
+                    cost, res = self.evaluate(plan)
+                    tried.clear()
+                    self._say("split", plan, cost, "added a site where boats failed")
+                    continue
+            break
+        return plan
+
+    def _blame(self, plan: Plan, cost, res) -> np.ndarray:
+        visited = res["time_in_site"] > 0
+        failed = cost >= 1.0
+        blame = (visited & failed[:, None]).astype(float).T @ cost
+        from verify.missions.mission import nearest_site
+
+        end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
+        hard = np.isin(res["outcome"], ["collision", "escaped", "numerical"])
+        np.add.at(blame, end[hard], cost[hard])
+        blame[plan.fixed] = 0.0
+        return blame
+
+    def _heading_round(self, plan: Plan, cost, res, tried):
+        blame = self._blame(plan, cost, res)
+        visited = res["time_in_site"] > 0
+        jobs, lanes = [], 0
+        for i in np.argsort(-blame, kind="stable"):
+            if blame[i] <= 0 or lanes >= MAX_LANES:
+                break
+            who = np.nonzero(visited[:, i])[0]
+            alts = [
+                k
+                for k in range(len(plan.options[i]))
+                if k != plan.choice[i] and k not in tried.setdefault(int(i), set())
+            ]
+            for k in alts:
+                if lanes + len(who) > MAX_LANES and jobs:
+                    break
+                jobs.append((int(i), k, who))
+                lanes += len(who)
+        if not jobs:
+            return plan, cost, res, False
+        tables, scen = [], []
+        for i, k, who in jobs:
+            choice = plan.choice.copy()
+            choice[i] = k
+            t = plan.table(choice)
+            tables += [t] * len(who)
+            scen.append(who)
+        scen = np.concatenate(scen)
+        out = self.judge.run(tables, scen, [plan.controller] * len(scen))
+        new_cost = self.judge.lane_cost(out)
+        best: dict[int, tuple[float, int]] = {}
+        at = 0
+        for i, k, who in jobs:
+            delta = float(new_cost[at : at + len(who)].sum() - cost[who].sum())
+            at += len(who)
+            tried[i].add(k)
+            if delta < -1e-9 and delta < best.get(i, (0.0, -1))[0]:
+                best[i] = (delta, k)
+        if not best:
+            self._say("headings", plan, cost, f"{len(jobs)} alternatives, none better")
+            return plan, cost, res, True
+        old_total = float(cost.sum())
+        trial = plan_copy(plan)
+        for i, (_, k) in best.items():
+            trial.choice[i] = k
+        t_cost, t_res = self.evaluate(trial)
+        single_i, (single_delta, single_k) = min(best.items(), key=lambda kv: kv[1][0])
+        if len(best) > 1 and t_cost.sum() > old_total + single_delta + 1e-9:
+            trial = plan_copy(plan)
+            trial.choice[single_i] = single_k
+            t_cost, t_res = self.evaluate(trial)
+        changed = [int(i) for i in np.nonzero(trial.choice != plan.choice)[0]]
+        for i in changed:  # sites seen by the same boats: their alternatives may help now
+            seen = visited[:, i]
+            for j in range(len(plan.points)):
+                if np.any(seen & visited[:, j]):
+                    tried.pop(j, None)
+        self._say("headings", trial, t_cost, f"changed {len(changed)} site(s)")
+        return trial, t_cost, t_res, True
+
+    def _controller_round(self, plan: Plan, cost, res):
+        n = self.judge.n
+        best = (float(cost.sum()), None)
+        for extra in CONTROLLER_TRIES:
+            if not self.time_left():
+                break
+            setting = {**plan.controller, **extra}
+            out = self.judge.run([plan.table()] * n, np.arange(n), [setting] * n)
+            c = float(self.judge.lane_cost(out).sum())
+            if c < best[0] - 1e-9:
+                best = (c, setting)
+        if best[1] is None:
+            self._say("controller", plan, cost, "kept the controller's settings")
+            return plan, cost, res
+        trial = plan_copy(plan)
+        trial.controller = best[1]
+        t_cost, t_res = self.evaluate(trial)
+        self._say("controller", trial, t_cost, f"set {best[1]}")
+        return trial, t_cost, t_res
+
+    def _split(self, plan: Plan, cost, res, tried):
+        """A new site where the failures of the worst site whose alternatives are all
+        tried ended (the median end point, if it is in clear water); None if none."""
+        from verify.missions.mission import nearest_site
+
+        blame = self._blame(plan, cost, res)
+        end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
+        failed = cost >= 1.0
+        m = self.sailor.cm.mission
+        for i in np.argsort(-blame, kind="stable"):
+            if blame[i] <= 0:
+                return None
+            mine = failed & (end == i)
+            if mine.sum() < 2:
+                continue
+            p = np.array([np.median(res["end_x_m"][mine]), np.median(res["end_y_m"][mine])])
+            # half-way to its own site: failures end at the shore, the new cell should
+            # hold the water in front of it
+            p = 0.5 * (p + plan.points[i])
+            clear = float(self.sailor.clear.at(*p))
+            if clear <= m.hull_margin_m + 2.0 * m.resolution_m:
+                continue
+            if np.min(np.hypot(*(plan.points - p).T)) < 3.0 * m.resolution_m:
+                continue
+            points = np.vstack([plan.points, p])
+            new = self.sailor.options(points, [i, len(points) - 1])
+            trial = plan_copy(plan)
+            trial.points = points
+            trial.options = list(plan.options) + [new[1]]
+            # the old site's cell shrank: its lists are scored again (its choice kept first)
+            mine_now = plan.options[i][int(plan.choice[i])]
+            trial.options[i] = [mine_now] + [o for o in new[0] if o != mine_now]
+            trial.choice = np.append(plan.choice, 0)
+            trial.choice[i] = 0
+            trial.why = list(plan.why) + [f"split from site {i + 1}: its boats failed here"]
+            trial.fixed = np.append(plan.fixed, False)
+            return trial
+        return None
+
+
+def plan_copy(p: Plan) -> Plan:
+    return Plan(
+        p.points.copy(),
+        list(p.options),
+        p.choice.copy(),
+        list(p.why),
+        p.fixed.copy(),
+        dict(p.controller),
+    )
+
+
+def site_names(plan: Plan, given_names=None) -> list[str]:
+    """Names: the input mission's where kept, else D1, D2, ... (designed)."""
+    names = []
+    for i in range(len(plan.points)):
+        if given_names is not None and i < len(given_names):
+            names.append(given_names[i])
+        else:
+            names.append(f"D{i + 1}")
+    return names
+
+
+def _sites(plan: Plan, names=None):
+    from verify.design.mission_file import DesignedSite
+
+    names = names or site_names(plan)
+    return [
+        DesignedSite(names[i], tuple(plan.points[i]), plan.lists()[i], plan.why[i])
+        for i in range(len(plan.points))
+    ]
