@@ -45,6 +45,32 @@ def _check_inputs(campaign_path, out, budget_minutes, seed, force):
     return campaign, search_seed, out
 
 
+def _check_horizon(campaign, cm) -> None:
+    """The validation must be judgeable: refuse, before searching, a campaign whose
+    horizon is under 1.5 ideal times for some of its scenarios (the gate would)."""
+    from verify.engine.campaign import HORIZON_MARGIN, sample_columns
+    from verify.engine.ideal import Polar, ideal_times, water_route
+
+    cols = sample_columns(campaign, np.arange(campaign.scenarios))
+    ideal = ideal_times(
+        water_route(cm),
+        Polar(cm.mission),
+        cols["wind_from_deg"],
+        cols["wind_speed_mps"],
+        cm.mission.target_radius_m,
+    )
+    short = int(np.sum(campaign.scenario_horizons(ideal) < HORIZON_MARGIN * ideal))
+    if short:
+        key = "horizon_max_s" if campaign.horizon_factor is not None else "horizon_s"
+        raise InputError(
+            campaign.path,
+            key,
+            f"shorter than {HORIZON_MARGIN:g} x the ideal time of {short} of "
+            f"{campaign.scenarios} scenarios (longest ideal time {np.max(ideal):.0f} s): the "
+            'gate could not judge the design; use horizon_s = "auto" with a higher cap',
+        )
+
+
 def _sailor(campaign):
     from verify.design.search import Sailor
     from verify.missions.mission import compile_mission
@@ -59,6 +85,7 @@ def _sailor(campaign):
             "no water path from the start to the target keeps clear of land inside the area "
             f"(hull margin {m.hull_margin_m:g} m, raster {m.resolution_m:g} m)",
         )
+    _check_horizon(campaign, cm)
     return cm, sailor
 
 
@@ -70,21 +97,8 @@ def _judge(cm, campaign, seed: int, n: int):
     return Judge(cm, train, sample_columns(train, np.arange(n)))
 
 
-def _controller_keys(over: dict) -> dict:
-    """Mission-file [controller] keys for ControllerParams overrides (model units)."""
-    from model.angles import rad_to_deg
-    from verify.missions.mission import CONTROLLER_KEYS
-
-    out = {}
-    for key, (param, _, _) in CONTROLLER_KEYS.items():
-        if param in over:
-            v = over[param]
-            out[key] = float(rad_to_deg(v)) if key.endswith("_deg") else float(v)
-    return out
-
-
 def _write(out: Path, campaign, cm, plan, names, header, note):
-    from verify.design.mission_file import compiled, write_campaign, write_mission
+    from verify.design.mission_file import compiled, controller_keys, write_campaign, write_mission
     from verify.design.search import _sites
 
     sites = _sites(plan, names)
@@ -94,7 +108,7 @@ def _write(out: Path, campaign, cm, plan, names, header, note):
         campaign.mission.path,
         cm,
         sites,
-        _controller_keys(plan.controller),
+        controller_keys(plan.controller),
         header,
     )
     write_campaign(out / CAMPAIGN_FILE, campaign.path, MISSION_FILE, note)
@@ -174,6 +188,8 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     ]
     _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
     result, _ = _validate(out, log, quiet)
+    from verify.design.mission_file import controller_keys
+
     report = {
         "command": "design",
         "campaign": str(campaign.path),
@@ -187,7 +203,7 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
         "scenario_runs": judge.evaluations,
         "engine_s": round(judge.engine_s, 1),
         "rounds": search.rounds,
-        "controller": _controller_keys(plan.controller),
+        "controller": controller_keys(plan.controller),
         "validation": _validation_summary(out / "validation", result),
     }
     _write_json(out / REPORT_FILE, report)
@@ -202,7 +218,7 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     campaign, search_seed, out = _check_inputs(campaign_path, out, budget_minutes, seed, force)
     m = campaign.mission
     if not m.sites:
-        raise InputError(m.path, "sites", "a mission without sites has nothing to repair: use design")
+        raise InputError(m.path, "sites", "no [[sites]]: nothing to repair (use design)")
     cm, sailor = _sailor(campaign)
     names = [s.name for s in m.sites]
     given = [list(s.headings_deg) for s in m.sites]
@@ -266,6 +282,8 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
                 f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
                 f" ({b[2] if b else 'new'} -> {a[2] if a else '?'})"
             )
+    from verify.design.mission_file import controller_keys
+
     report = {
         "command": "repair",
         "campaign": str(campaign.path),
@@ -278,7 +296,7 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
         "scenario_runs": judge.evaluations,
         "engine_s": round(judge.engine_s, 1),
         "rounds": search.rounds,
-        "controller": _controller_keys(plan.controller),
+        "controller": controller_keys(plan.controller),
         "changes": changes,
         "before": _validation_summary(before, None),
         "validation": _validation_summary(out / "validation", result),

@@ -49,7 +49,7 @@ class Judge:
     cm: object  # CompiledMission with the design's reference points
     campaign: object
     cols: dict
-    lane_block: int = 128
+    lane_block: int = 64
     evaluations: int = 0  # candidate-scenario runs so far
     engine_s: float = 0.0
     _compiled: dict = field(default_factory=dict)
@@ -109,7 +109,7 @@ class Judge:
         carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
         ctx = jax.device_put(ctx, replicate)
         steps = self.campaign.block_steps
-        key = (lanes, width)
+        key = (lanes, len(self.cm.points), width)
         if key not in self._compiled:
             self._compiled[key] = E.make_segment(steps).lower(carry, keys, params, ctx, 0).compile()
         t0 = time.perf_counter()

@@ -41,7 +41,8 @@ WIND_STEP_DEG = 5.0
 FAR_SPACING = 6.0  # far from the route, sites are up to this many route spacings apart
 UNSAFE = -10.0  # worth of a heading that can reach land, per unit of unsafe fraction
 NONE_SAILABLE = -5.0  # worth of a wind for which no heading of the list can be sailed
-TRY_COST = 0.05  # worth lost for each unsailable heading tried before the one that holds
+TRY_COST = 0.05  # worth lost for each unsailable heading tried first (a boat steered into
+# the wind stops, and with no way on nothing turns it: in irons)
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def place_sites(cm, to_target: Field, from_start: Field, spacing_m: float) -> np
     water (clear of the hull margin by two raster cells), nearest the route first; a
     candidate is taken when no site is nearer than the local spacing: ``spacing_m`` on
     the route, growing with the detour through the point, at most the clearance there
-    (but not under 3 raster cells), and finer near the target."""
+    (but not under 3 raster cells) near the route, and finer near the target."""
     m = cm.mission
     clear = clearance(cm)
     res = clear.res
@@ -113,7 +114,9 @@ def place_sites(cm, to_target: Field, from_start: Field, spacing_m: float) -> np
     x, y, c, dt, ds = x[keep], y[keep], c[keep], dt[keep], ds[keep]
     detour = np.where(np.isfinite(ds), ds + dt - route_len, 4.0 * route_len)
     s = spacing_m * (1.0 + np.clip(detour / (3.0 * spacing_m), 0.0, FAR_SPACING - 1.0))
-    s = np.minimum(s, np.maximum(c, 3.0 * res))
+    # near the route, no cell reaches across land: the spacing stays under the clearance
+    near_route = detour < 2.0 * spacing_m
+    s = np.where(near_route, np.minimum(s, np.maximum(c, 3.0 * res)), s)
     to_target_m = np.hypot(x - m.target[0], y - m.target[1])
     near_target = np.maximum(m.target_radius_m, 0.6 * to_target_m)
     s = np.minimum(s, np.maximum(near_target, 3.0 * res))

@@ -67,6 +67,19 @@ def _given(proj, p):
     return (float(lon), float(lat))
 
 
+def controller_keys(over: dict) -> dict:
+    """Mission-file [controller] keys for ControllerParams overrides (model units)."""
+    from model.angles import rad_to_deg
+    from verify.missions.mission import CONTROLLER_KEYS
+
+    out = {}
+    for key, (param, _, _) in CONTROLLER_KEYS.items():
+        if param in over:
+            v = over[param]
+            out[key] = float(rad_to_deg(v)) if key.endswith("_deg") else float(v)
+    return out
+
+
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"

@@ -15,11 +15,12 @@ Each round (coordinate descent over the discrete choices):
    worse than the best one alone (two changed sites seen by the same boats), only that
    one is kept.
 
-Around the heading rounds: once, a few settings of the course check and the rudder are
-tried on every training scenario (``CONTROLLER_TRIES``); and a site whose failures no
-alternative list removes is split: a new site goes where its boats failed, with its own
-candidate lists (``allow_split``). The search stops at its deadline or when nothing is
-left to try.
+Before the heading rounds, once, a few settings of the sail's trim range, the course
+check and the rudder are tried on every training scenario (``CONTROLLER_TRIES``: on the
+paper's model they change the failures more than any one site does). After them, a
+site whose failures no alternative list removes is split: a new site goes where its
+boats failed, with its own candidate lists (``allow_split``). The search stops at its
+deadline or when nothing is left to try.
 """
 
 from __future__ import annotations
@@ -35,13 +36,16 @@ from verify.design.evaluate import Judge, heading_table
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
+    {"sheet_min": math.radians(25.0)},
+    {"sheet_min": math.radians(30.0)},
+    {"sheet_min": math.radians(20.0)},
     {"check_grace": 60.0},
     {"check_grace": 90.0},
     {"check_window": 20.0},
     {"rudder_gain": 2.0},
     {"rudder_gain": 4.0},
 )
-MAX_LANES = 768  # lanes of one batch of alternatives (several compiled sizes cost compile time)
+MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes cost compile time)
 ALTERNATIVES = 6  # candidate lists kept per site
 
 
@@ -189,16 +193,11 @@ class Search:
     def run(self, plan: Plan) -> Plan:
         cost, res = self.evaluate(plan)
         self._say("start", plan, cost)
+        plan, cost, res = self._controller_round(plan, cost, res)
         tried: dict[int, set] = {}
-        controller_done = False
         while self.time_left():
             plan, cost, res, changed = self._heading_round(plan, cost, res, tried)
             if changed or not self.time_left():
-                continue
-            if not controller_done:
-                controller_done = True
-                plan, cost, res = self._controller_round(plan, cost, res)
-                tried.clear()
                 continue
             if self.allow_split and len(plan.points) < self.max_sites:
                 split = self._split(plan, cost, res, tried)
@@ -284,23 +283,25 @@ class Search:
         return trial, t_cost, t_res, True
 
     def _controller_round(self, plan: Plan, cost, res):
+        """Each setting of CONTROLLER_TRIES on top of the best so far (coordinate
+        descent), on every training scenario; kept when it lowers the total cost."""
         n = self.judge.n
-        best = (float(cost.sum()), None)
+        best_cost, best = float(cost.sum()), dict(plan.controller)
         for extra in CONTROLLER_TRIES:
             if not self.time_left():
                 break
-            setting = {**plan.controller, **extra}
+            setting = {**best, **extra}
             out = self.judge.run([plan.table()] * n, np.arange(n), [setting] * n)
             c = float(self.judge.lane_cost(out).sum())
-            if c < best[0] - 1e-9:
-                best = (c, setting)
-        if best[1] is None:
+            if c < best_cost - 1e-9:
+                best_cost, best = c, setting
+        if best == plan.controller:
             self._say("controller", plan, cost, "kept the controller's settings")
             return plan, cost, res
         trial = plan_copy(plan)
-        trial.controller = best[1]
+        trial.controller = best
         t_cost, t_res = self.evaluate(trial)
-        self._say("controller", trial, t_cost, f"set {best[1]}")
+        self._say("controller", trial, t_cost, f"set {_readable(best)}")
         return trial, t_cost, t_res
 
     def _split(self, plan: Plan, cost, res, tried):
@@ -341,6 +342,13 @@ class Search:
             trial.fixed = np.append(plan.fixed, False)
             return trial
         return None
+
+
+def _readable(controller: dict) -> str:
+    """Controller overrides in the mission file's units, for the progress line."""
+    from verify.design.mission_file import controller_keys
+
+    return ", ".join(f"{k} = {v:g}" for k, v in controller_keys(controller).items())
 
 
 def plan_copy(p: Plan) -> Plan:

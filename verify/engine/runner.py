@@ -16,9 +16,8 @@ import numpy as np
 import pyarrow as pa
 
 from verify.engine import results as R
-from verify.errors import COMMAND_LINE, InputError, Stopped
-
 from verify.engine.campaign import HORIZON_MARGIN
+from verify.errors import COMMAND_LINE, InputError, Stopped
 
 
 def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
