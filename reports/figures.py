@@ -119,6 +119,9 @@ def _bearing_vector(bearing_deg):
     return math.sin(b), math.cos(b)
 
 
+MANY_SITES = 24  # above this, a mission map names only the highlighted sites
+
+
 def mission_map(folder, highlight=(), title=None):
     """The mission as a sailor checks it, from a compiled mission folder (`write_geometry`).
 
@@ -155,10 +158,25 @@ def mission_map(folder, highlight=(), title=None):
             _outline(ax, geom, color="red", lw=2.5, zorder=4)
     _outline(ax, area, color="tab:blue", lw=1.4, ls="--", zorder=2, label="operating area")
 
-    arrow_len = 0.045 * span / 1000
-    for geom, props in sites:
+    # A designed mission has a hundred sites or more: then each site's arrows are scaled
+    # to its cell, the order of its headings is shown by shade alone (darkest first), and
+    # only the highlighted sites are named (the full table is beside the map).
+    many = len(sites) > MANY_SITES
+    for (geom, props), (cell, _) in zip(sites, cells, strict=False):
         x, y = geom.x / 1000, geom.y / 1000
-        ax.plot(x, y, "o", ms=7, mfc="white", mec="#c0392b", mew=2, zorder=6)
+        arrow_len = 0.045 * span / 1000
+        if many:
+            arrow_len = min(arrow_len, 0.45 * math.sqrt(max(cell.area, 1.0)) / 1000)
+        ax.plot(
+            x,
+            y,
+            "o",
+            ms=3 if many else 7,
+            mfc="white",
+            mec="#c0392b",
+            mew=1 if many else 2,
+            zorder=6,
+        )
         for k, bearing in enumerate(props["headings_deg"]):
             ex, ny = _bearing_vector(bearing)
             shade = max(0.15, 1.0 - 0.35 * k)
@@ -167,10 +185,15 @@ def mission_map(folder, highlight=(), title=None):
                 xy=(x + arrow_len * ex, y + arrow_len * ny),
                 xytext=(x, y),
                 arrowprops=dict(
-                    arrowstyle="-|>", color=(0.75, 0.1, 0.1, shade), lw=1.8, mutation_scale=12
+                    arrowstyle="-|>",
+                    color=(0.75, 0.1, 0.1, shade),
+                    lw=0.8 if many else 1.8,
+                    mutation_scale=6 if many else 12,
                 ),
                 zorder=5,
             )
+            if many:
+                continue
             ax.text(
                 x + 1.2 * arrow_len * ex,
                 y + 1.2 * arrow_len * ny,
@@ -182,6 +205,8 @@ def mission_map(folder, highlight=(), title=None):
                 zorder=7,
                 bbox=dict(boxstyle="circle,pad=0.15", fc="white", ec="none", alpha=0.8),
             )
+        if many and props["name"] not in highlight:
+            continue
         # the name goes above or below the point, on the side the arrows point least
         north = np.mean([_bearing_vector(b)[1] for b in props["headings_deg"]])
         below = north >= 0.0
@@ -211,7 +236,13 @@ def mission_map(folder, highlight=(), title=None):
     ax.plot(tx, ty, "*", ms=16, color="gold", mec="k", zorder=9, label="target")
     ax.plot([], [], "o", mfc="white", mec="#c0392b", mew=2, label="reference point")
     ax.plot([], [], color="#c0392b", lw=1.0, label="Voronoi cell edge")
-    ax.plot([], [], color="#a02020", marker=">", label="heading (1 = tried first)")
+    ax.plot(
+        [],
+        [],
+        color="#a02020",
+        marker=">",
+        label="heading (darkest tried first)" if many else "heading (1 = tried first)",
+    )
 
     pad = 0.03 * span / 1000
     ax.set_xlim(minx / 1000 - pad, maxx / 1000 + pad)

@@ -131,11 +131,13 @@ def mission_check(mission_file: Path):
     help="Picture to write (.png, .svg or .pdf).",
 )
 def mission_show(mission_file: Path, out: Path):
-    """Draw the mission: shore, area, cells, reference points, numbered headings."""
+    """Draw the mission: shore, area, cells, reference points, numbered headings; and
+    write the table of its sites beside the picture (OUT's name with -sites.csv)."""
     out = _figure_path(out, "--out")
     import tempfile
 
     from reports.figures import mission_map
+    from verify.atomic import atomic_path
     from verify.missions.mission import write_geometry
 
     cm = _compiled(mission_file)
@@ -143,6 +145,18 @@ def mission_show(mission_file: Path, out: Path):
         write_geometry(cm, tmp)
         fig = mission_map(tmp)
     _write_figure(fig, out)
+    table = out.with_name(f"{out.stem}-sites.csv")
+    rows = ["site,name,x_m,y_m,given_x,given_y,headings_deg"]
+    for i, site in enumerate(cm.mission.sites):
+        heads = " ".join(f"{h:g}" for h in site.headings_deg)
+        name = site.name.replace('"', '""')
+        rows.append(
+            f'{i + 1},"{name}",{site.point[0]:.1f},{site.point[1]:.1f},'
+            f"{site.given[0]:.6f},{site.given[1]:.6f},{heads}"
+        )
+    with atomic_path(table) as tmp_path:
+        tmp_path.write_text("\n".join(rows) + "\n")
+    click.echo(f"wrote {table}")
     return 0
 
 

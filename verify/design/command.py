@@ -61,7 +61,7 @@ def _check_horizon(campaign, cm) -> None:
     )
     short = int(np.sum(campaign.scenario_horizons(ideal) < HORIZON_MARGIN * ideal))
     if short:
-        key = "horizon_max_s" if campaign.horizon_factor is not None else "horizon_s"
+        key = "campaign.horizon_max_s" if campaign.horizon_factor else "campaign.horizon_s"
         raise InputError(
             campaign.path,
             key,

@@ -1,0 +1,154 @@
+"""design and repair: a mission from nothing that passes its gate on a fresh seed, a
+seeded defect that repair fixes, and every bad input refused before anything is written.
+
+The campaigns are the tiny bay's with winds from the western half (the bay runs west to
+east, so no head winds: a test-sized search can get there), a fair horizon, and a gate
+set for 64 validation scenarios.
+"""
+
+import json
+
+import pandas as pd
+import pytest
+
+from tests.campaign_files import tiny_campaign
+from tests.clirun import run_cli
+
+EASY = [
+    ("horizon_s = 900.0", 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 3600.0'),
+    ("scenarios = 200", "scenarios = 64"),
+    ("chunk_size = 100", "chunk_size = 64"),
+    ("from_deg = [0.0, 360.0]", "from_deg = [200.0, 340.0]"),
+    (
+        "outage_mean_s = 5.0",
+        "outage_mean_s = 5.0\n\n[gate]\nmin_success = 0.8\nmax_collision = 0.05",
+    ),
+]
+
+
+def _no_sites(text: str) -> str:
+    return text[: text.index("[[sites]]")]
+
+
+def _blank_campaign(folder, edits=EASY):
+    c = tiny_campaign(folder, edits)
+    m = folder / "mission.toml"
+    m.write_text(_no_sites(m.read_text()))
+    return c
+
+
+def test_design_turns_a_mission_without_sites_into_one_that_passes(tmp_path, capsys):
+    c = _blank_campaign(tmp_path / "in")
+    out = tmp_path / "designed"
+    code, stdout, err = run_cli(["design", c, "--out", out, "--budget-minutes", "0.75"], capsys)
+    assert code == 0, stdout + err
+    assert "design: start" in err and "min left" in err  # progress on stderr
+    report = json.loads((out / "design.json").read_text())
+    # judged on a seed the search never used
+    assert report["validation_seed"] != report["search_seed"]
+    assert report["validation"]["gate"]["pass"]
+    assert report["scenario_runs"] > report["training_scenarios"]  # the engine was in the loop
+    text = (out / "mission.toml").read_text()
+    assert text.count("[[sites]]") == report["sites"] >= 3
+    assert "# " in text.split("[[sites]]")[1]  # a comment per site
+    # an ordinary mission: it checks, and its campaign reproduces the validation exactly
+    assert run_cli(["mission", "check", out / "mission.toml"], capsys)[0] == 0
+    assert (out / "island.geojson").exists()
+    again = tmp_path / "again"
+    assert run_cli(["run", out / "campaign.toml", "--out", again, "--quiet"], capsys)[0] == 0
+    a = pd.read_parquet(out / "validation" / "scenarios").sort_values("scenario_id")
+    b = pd.read_parquet(again / "scenarios").sort_values("scenario_id")
+    assert a["outcome"].tolist() == b["outcome"].tolist()
+    assert (out / "validation" / "report" / "index.html").exists()
+
+
+ROCK_HEADINGS = ("headings_deg = [90.0, 30.0]", "headings_deg = [200.0, 150.0]")
+
+
+def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
+    # the site north of the rock steers its boats onto the rock
+    c = tiny_campaign(tmp_path / "in", EASY, [ROCK_HEADINGS])
+    out = tmp_path / "repaired"
+    code, stdout, err = run_cli(["repair", c, "--out", out, "--budget-minutes", "0.75"], capsys)
+    assert code in (0, 1), stdout + err
+    report = json.loads((out / "design.json").read_text())
+    before = pd.read_parquet(out / "before" / "sites.parquet").set_index("name")
+    after = pd.read_parquet(out / "validation" / "sites.parquet").set_index("name")
+    assert before.loc["north of the rock", "verdict"] == "unsafe"
+    assert after.loc["north of the rock", "verdict"] == "ok"
+    changed = {ch["site"]: ch["change"] for ch in report["changes"]}
+    assert changed["north of the rock"].startswith("headings [200, 150] ->")
+    assert "north of the rock" in err  # printed site by site
+    # the same fresh seed before and after, never the search's
+    b = json.loads((out / "before" / "manifest.json").read_text())["seed"]
+    v = json.loads((out / "validation" / "manifest.json").read_text())["seed"]
+    assert b == v == report["validation_seed"] != report["search_seed"]
+    collisions_before = json.loads((out / "before" / "summary.json").read_text())
+    collisions_after = json.loads((out / "validation" / "summary.json").read_text())
+    assert (
+        collisions_after["outcomes"]["collision"]["count"]
+        < collisions_before["outcomes"]["collision"]["count"]
+    )
+
+
+ENCLOSED = {  # a ring of land round the target: water inside, no way in
+    "type": "Polygon",
+    "coordinates": [
+        [[1600, 500], [2000, 500], [2000, 900], [1600, 900], [1600, 500]],
+        [[1700, 600], [1900, 600], [1900, 800], [1700, 800], [1700, 600]],
+    ],
+}
+
+
+@pytest.mark.parametrize(
+    "case, field",
+    [
+        ("no water path", "target"),
+        ("start on land", "start.point"),
+        ("target outside", "target.point"),
+        ("budget 0", "--budget-minutes"),
+        ("budget negative", "--budget-minutes"),
+        ("unknown option", "--frobnicate"),
+        ("same seed", "--seed"),
+        ("short horizon", "campaign.horizon_max_s"),
+    ],
+)
+@pytest.mark.parametrize("command", ["design", "repair"])
+def test_bad_input_is_one_line_and_nothing_is_written(tmp_path, capsys, case, field, command):
+    folder = tmp_path / "in"
+    edits, mission_edits, extra = list(EASY), [], []
+    if case == "no water path":
+        mission_edits = [("point = [1650.0, 700.0]", "point = [1500.0, 700.0]")]
+    elif case == "start on land":
+        mission_edits = [("point = [200.0, 600.0]", "point = [1000.0, 500.0]")]
+    elif case == "target outside":
+        mission_edits = [("point = [1800.0, 700.0]", "point = [2500.0, 700.0]")]
+    elif case == "budget 0":
+        extra = ["--budget-minutes", "0"]
+    elif case == "budget negative":
+        extra = ["--budget-minutes", "-3"]
+    elif case == "unknown option":
+        extra = ["--frobnicate"]
+    elif case == "same seed":
+        extra = ["--seed", "7"]  # the campaign's own
+    elif case == "short horizon":
+        edits[0] = (edits[0][0], 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 300.0')
+    c = tiny_campaign(folder, edits, mission_edits)
+    if case == "no water path":
+        (folder / "island.geojson").write_text(json.dumps(ENCLOSED))
+    out = tmp_path / "out"
+    code, _, err = run_cli([command, c, "--out", out, *extra], capsys)
+    assert code == 2, err
+    assert err.count("\n") == 1 and err.startswith("sailverify: error: ")
+    assert f": {field}: " in err, err
+    assert not out.exists()
+
+
+def test_a_mission_without_sites_is_for_design_only(tmp_path, capsys):
+    c = _blank_campaign(tmp_path / "in")
+    check = ["mission", "check", tmp_path / "in" / "mission.toml"]
+    for args in (check, ["run", c, "--out", tmp_path / "o"]):
+        code, _, err = run_cli(args, capsys)
+        assert code == 2 and err.count("\n") == 1
+        assert "sites" in err and "sailverify design" in err
+    assert not (tmp_path / "o").exists()
