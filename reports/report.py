@@ -181,7 +181,9 @@ def sector_matrix(matrix, sites, threshold):
 
 
 def distributions(df, margin):
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fair = "ideal_time_s" in df  # folders from before the ideal time have two panels
+    fig, axes = plt.subplots(1, 3 if fair else 2, figsize=(16 if fair else 12, 4.5))
+    a, b = axes[0], axes[1]
     clear = df["min_clearance_m"].clip(lower=-10)
     a.hist(clear, bins=60, color="tab:blue")
     a.axvline(margin, color="red", ls="--", label=f"hull margin {margin:g} m")
@@ -195,6 +197,18 @@ def distributions(df, margin):
     b.set_ylabel("scenarios")
     a.set_title("Closest approach to land")
     b.set_title(f"Time to target ({len(reached)} arrivals)")
+    if fair:
+        c = axes[2]
+        arrived = df[df["outcome"] == "reached"]
+        ratio = (arrived["end_time_s"] / arrived["ideal_time_s"]).replace(np.inf, np.nan)
+        c.hist(ratio.dropna(), bins=40, color="tab:olive")
+        allowed = (df.get("horizon_s", np.nan) / df["ideal_time_s"]).replace(np.inf, np.nan)
+        if allowed.notna().any():
+            c.axvline(allowed.median(), color="red", ls="--", label="horizon (median)")
+            c.legend()
+        c.set_xlabel("arrival time / ideal time (perfect tacking at the polar's best)")
+        c.set_ylabel("scenarios")
+        c.set_title("Arrival time over ideal time")
     fig.tight_layout()
     return fig
 
@@ -257,7 +271,7 @@ def build(folder) -> Path:
         ),
         (
             "distributions.png",
-            "Clearance and time to target",
+            "Clearance, time to target, and time over the ideal time",
             distributions(df, mission["hull_margin_m"]),
         ),
         ("worst_tracks.png", "Worst failure tracks", worst_fig),

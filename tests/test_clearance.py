@@ -13,8 +13,8 @@ from verify.engine import simulate as E
 from verify.missions.mission import compile_mission, load_mission
 from verify.missions.shore import TooDetailed, boundary_segments, build_shore_table
 
-BREST = ROOT / "campaigns" / "brest_gulf" / "mission.toml"
-LAKE = ROOT / "campaigns" / "lake_tycolo" / "mission.toml"
+BREST = ROOT / "campaigns" / "brest_gulf_paper" / "mission.toml"
+LAKE = ROOT / "campaigns" / "lake_tycolo_paper" / "mission.toml"
 
 
 def _near_boundary(geom, n, band_m, rng, within=None):

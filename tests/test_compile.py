@@ -20,7 +20,7 @@ from verify.missions.geography import Projection, extract_land
 from verify.missions.mission import compile_mission, load_mission
 from verify.missions.raster import bilinear
 
-BREST = ROOT / "campaigns" / "brest_gulf" / "mission.toml"
+BREST = ROOT / "campaigns" / "brest_gulf_paper" / "mission.toml"
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from verify.missions.mission import compile_mission, load_mission
 
 GCC = shutil.which("gcc")
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed")
-BREST = ROOT / "campaigns" / "brest_gulf" / "mission.toml"
+BREST = ROOT / "campaigns" / "brest_gulf_paper" / "mission.toml"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 TOL = 1e-5
 N_TRACES, N_TICKS, DT = 1000, 3000, 0.125  # a binary dt: timers land exactly on thresholds

@@ -9,8 +9,8 @@ from clirun import run_cli as run
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [
-    ROOT / "campaigns" / "brest_gulf" / "mission.toml",
-    ROOT / "campaigns" / "lake_tycolo" / "mission.toml",
+    ROOT / "campaigns" / "brest_gulf_paper" / "mission.toml",
+    ROOT / "campaigns" / "lake_tycolo_paper" / "mission.toml",
     ROOT / "campaigns" / "tiny" / "mission.toml",
 ]
 TINY = ROOT / "campaigns" / "tiny"

@@ -123,7 +123,9 @@ def site_table(df, tracks, names, settings):
     rows = []
     for i, name in enumerate(names):
         time_col = df[f"time_in_site_{i}_s"]
-        entered = int((time_col > 0).sum())
+        # a boat can end in a cell its controller never switched to (the site margin's
+        # hysteresis): a failure there still counts it as entered
+        entered = int(((time_col > 0).to_numpy() | (owner == i)).sum())
         mine = owner == i
         k = int(mine.sum())
         collisions = int((mine & (df["outcome"] == "collision").to_numpy()).sum())
@@ -171,7 +173,8 @@ def sector_matrix(df, owner, n_sites, width, confidence):
     for s in np.arange(0.0, 360.0, width):
         in_sec = sec == s
         for i in range(n_sites):
-            entered = int(((df[f"time_in_site_{i}_s"] > 0).to_numpy() & in_sec).sum())
+            visited = (df[f"time_in_site_{i}_s"] > 0).to_numpy() | (owner == i)
+            entered = int((visited & in_sec).sum())
             k = int(((owner == i) & in_sec).sum())
             lo, hi = clopper_pearson(k, entered, confidence)
             rows.append(

@@ -227,14 +227,20 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     probe = new_plan(sailor, points, given)
     judge = _judge(cm, campaign, search_seed, TRAINING_SCENARIOS)
     deadline = t0 + 60.0 * budget_minutes
-    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
+    search = Search(
+        judge, sailor, deadline, log=(lambda s: None) if quiet else log, tune_controller=False
+    )
     cost, res = search.evaluate(probe)
-    blame = search._blame(probe, cost, res)
-    fixed = blame <= 0
+    # kept: the sites the training boats entered and none failed in (a site nobody
+    # entered is untested, not ok)
+    entered = np.any(res["time_in_site"] > 0, axis=0)
+    fixed = entered & ~search.failed_sites(probe, cost, res)
+    failed = search.failed_sites(probe, cost, res)
     log(
-        f"repair: {m.name}: {int((~fixed).sum())} of {len(names)} sites have failures in "
-        f"{TRAINING_SCENARIOS} training scenarios (seed {search_seed}): "
-        + (", ".join(n for n, f in zip(names, fixed, strict=True) if not f) or "none")
+        f"repair: {m.name}: of {len(names)} sites, {int(fixed.sum())} are kept (entered, no "
+        f"failure in {TRAINING_SCENARIOS} training scenarios of seed {search_seed}), "
+        f"{int((~entered).sum())} were never entered; failures in "
+        + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
     plan = new_plan(sailor, points, given, fixed)
     # headings first; splitting only once no heading change helps (Search.run's order)

@@ -53,6 +53,7 @@ class Judge:
     evaluations: int = 0  # candidate-scenario runs so far
     engine_s: float = 0.0
     _compiled: dict = field(default_factory=dict)
+    _contexts: dict = field(default_factory=dict)
 
     def __post_init__(self):
         from verify.engine.ideal import Polar, water_route
@@ -103,13 +104,18 @@ class Judge:
                 over[name] = arr
             params = params._replace(controller=cp._replace(**over))
         ideal_s, horizon = horizons(self.campaign, self.cm, self.ideal, cols, lanes)
-        ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
+        key = (lanes, len(self.cm.points), width)
+        if key not in self._contexts:  # the lanes' tables are what counts; this one gives shapes
+            ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
+            self._contexts[key] = ctx._replace(
+                lookup=make_lookup(self.cm.points, heads[0], counts[0])
+            )
+        ctx = self._contexts[key]
         carry = E.init_carry(start, params, ctx, padding, horizon)
         shard, replicate = _shardings(devices)
         carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
         ctx = jax.device_put(ctx, replicate)
         steps = self.campaign.block_steps
-        key = (lanes, len(self.cm.points), width)
         if key not in self._compiled:
             self._compiled[key] = E.make_segment(steps).lower(carry, keys, params, ctx, 0).compile()
         t0 = time.perf_counter()

@@ -155,6 +155,7 @@ class Search:
     sailor: Sailor
     deadline: float  # time.monotonic() at which to stop
     log: object = print
+    tune_controller: bool = True  # repair leaves the team's controller settings alone
     allow_split: bool = True
     max_sites: int = 200
     rounds: list = field(default_factory=list)
@@ -193,7 +194,8 @@ class Search:
     def run(self, plan: Plan) -> Plan:
         cost, res = self.evaluate(plan)
         self._say("start", plan, cost)
-        plan, cost, res = self._controller_round(plan, cost, res)
+        if self.tune_controller:
+            plan, cost, res = self._controller_round(plan, cost, res)
         tried: dict[int, set] = {}
         while self.time_left():
             plan, cost, res, changed = self._heading_round(plan, cost, res, tried)
@@ -209,6 +211,16 @@ class Search:
                     continue
             break
         return plan
+
+    def failed_sites(self, plan: Plan, cost, res) -> np.ndarray:
+        """[S] bool: sites that some failed scenario ended in (as the report attributes
+        collisions and escapes; a timeout to where it ended)."""
+        from verify.missions.mission import nearest_site
+
+        end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
+        out = np.zeros(len(plan.points), bool)
+        out[end[cost >= 1.0]] = True
+        return out
 
     def _blame(self, plan: Plan, cost, res) -> np.ndarray:
         visited = res["time_in_site"] > 0
