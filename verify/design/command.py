@@ -21,6 +21,9 @@ from verify.errors import COMMAND_LINE, InputError
 
 TRAINING_SCENARIOS = 96  # scenarios the search trains on (a few chunks' worth of lanes)
 MAX_SITES = 150
+# training horizons are at most this many ideal times (a fair horizon's own factor when
+# lower): a run lasts as long as its slowest boat, and a boat that needs more is late
+TRAINING_HORIZON_FACTOR = 3.0
 MISSION_FILE, CAMPAIGN_FILE, REPORT_FILE = "mission.toml", "campaign.toml", "design.json"
 
 
@@ -94,6 +97,10 @@ def _judge(cm, campaign, seed: int, n: int):
     from verify.engine.campaign import sample_columns
 
     train = dataclasses.replace(campaign, seed=seed)
+    if campaign.horizon_factor is not None:  # every evaluation waits for its slowest boat
+        train = dataclasses.replace(
+            train, horizon_factor=min(campaign.horizon_factor, TRAINING_HORIZON_FACTOR)
+        )
     return Judge(cm, train, sample_columns(train, np.arange(n)))
 
 
@@ -188,24 +195,10 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     ]
     _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
     result, _ = _validate(out, log, quiet)
-    from verify.design.mission_file import controller_keys
-
-    report = {
-        "command": "design",
-        "campaign": str(campaign.path),
-        "search_seed": search_seed,
-        "validation_seed": campaign.seed,
-        "budget_s": 60.0 * budget_minutes,
-        "search_s": round(spent, 1),
-        "training_scenarios": TRAINING_SCENARIOS,
-        "route_spacing_m": round(spacing, 1),
-        "sites": len(plan.points),
-        "scenario_runs": judge.evaluations,
-        "engine_s": round(judge.engine_s, 1),
-        "rounds": search.rounds,
-        "controller": controller_keys(plan.controller),
-        "validation": _validation_summary(out / "validation", result),
-    }
+    report = _report_head("design", campaign, search_seed, budget_minutes, spent, judge, search)
+    report.update(route_spacing_m=round(spacing, 1), sites=len(plan.points))
+    report["controller"] = _controller_of(plan)
+    report["validation"] = _validation_summary(out / "validation", result)
     _write_json(out / REPORT_FILE, report)
     return (0 if result["pass"] else 1), report
 
@@ -288,27 +281,37 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
                 f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
                 f" ({b[2] if b else 'new'} -> {a[2] if a else '?'})"
             )
-    from verify.design.mission_file import controller_keys
+    report = _report_head("repair", campaign, search_seed, budget_minutes, spent, judge, search)
+    report.update(sites=len(plan.points), controller=_controller_of(plan))
+    report.update(
+        changes=changes,
+        before=_validation_summary(before, None),
+        validation=_validation_summary(out / "validation", result),
+    )
+    _write_json(out / REPORT_FILE, report)
+    return (0 if result["pass"] else 1), report
 
-    report = {
-        "command": "repair",
+
+def _report_head(command, campaign, search_seed, budget_minutes, spent, judge, search) -> dict:
+    """What design.json says about the search, for design and repair alike."""
+    return {
+        "command": command,
         "campaign": str(campaign.path),
         "search_seed": search_seed,
         "validation_seed": campaign.seed,
         "budget_s": 60.0 * budget_minutes,
         "search_s": round(spent, 1),
         "training_scenarios": TRAINING_SCENARIOS,
-        "sites": len(plan.points),
         "scenario_runs": judge.evaluations,
         "engine_s": round(judge.engine_s, 1),
         "rounds": search.rounds,
-        "controller": controller_keys(plan.controller),
-        "changes": changes,
-        "before": _validation_summary(before, None),
-        "validation": _validation_summary(out / "validation", result),
     }
-    _write_json(out / REPORT_FILE, report)
-    return (0 if result["pass"] else 1), report
+
+
+def _controller_of(plan) -> dict:
+    from verify.design.mission_file import controller_keys
+
+    return controller_keys(plan.controller)
 
 
 def _fmt(h) -> str:
