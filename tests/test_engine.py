@@ -248,3 +248,45 @@ def test_bad_campaign_gives_one_line(edit, field, tmp_path, capsys):
     assert code == 2, err
     assert len(err.strip().splitlines()) == 1 and f": {field}: " in err, err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_long_tail_on_fewer_lanes_gives_the_same_results(tmp_path):
+    """Compaction (the last boats gathered into a smaller batch) changes nothing."""
+    import numpy as np
+
+    from verify.engine.ideal import Polar, water_route
+    from verify.engine.runner import _shardings, horizons
+
+    auto = 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 3000.0'
+    c = load_campaign(tiny_campaign(tmp_path, [("horizon_s = 900.0", auto)]), scenarios=256)
+    cm = compile_mission(c.mission)
+    ctx = E.make_context(cm, c.dt_s, c.horizon_steps)
+    keys, params, start, padding, cols = E.prepare_batch(c, cm, range(256), 256)
+    _, horizon = horizons(c, cm, (water_route(cm), Polar(cm.mission)), cols, 256)
+    shard, _ = _shardings(jax.devices())
+    segment = E.make_segment(c.block_steps, blocks=6)
+    calls = []
+
+    def counted(*a):
+        calls.append(int(a[0].rec.outcome.shape[0]))
+        return segment(*a)
+
+    out = []
+    for compact in (None, counted):
+        carry = E.init_carry(start, params, ctx, padding, horizon)
+        carry, k, p = (jax.device_put(x, shard) for x in (carry, keys, params))
+        out.append(
+            E.run_to_end(
+                segment, carry, k, p, ctx, c.horizon_steps, c.block_steps, 256, compact=compact
+            )
+        )
+    assert calls and min(calls) < 256  # the tail did run on fewer lanes
+    (a, sa), (b, sb) = out
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert len(sa) == len(sb)
+    for x, y in zip(sa, sb, strict=True):
+        alive = x.alive
+        np.testing.assert_array_equal(alive, y.alive)
+        for f in ("x", "y", "theta", "site", "heading_idx"):
+            np.testing.assert_array_equal(getattr(x, f)[alive], getattr(y, f)[alive])

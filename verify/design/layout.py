@@ -38,6 +38,7 @@ HEADING_STEP_DEG = 10.0  # candidate headings: every 10 degrees
 STEERING_ERROR_DEG = 12.0  # a heading must be safe when steered this far off (the audit's)
 SAIL_MARGIN_DEG = 8.0  # a heading this close to the no-go zone counts as unsailable
 WIND_STEP_DEG = 5.0
+MAX_RAY_STEPS = 300
 FAR_SPACING = 6.0  # far from the route, sites are up to this many route spacings apart
 UNSAFE = -10.0  # worth of a heading that can reach land, per unit of unsafe fraction
 NONE_SAILABLE = -5.0  # worth of a wind for which no heading of the list can be sailed
@@ -192,7 +193,9 @@ def heading_scores(cm, i, points, owner, clear: Field, to_target: Field, no_go_d
     margin = m.hull_margin_m + clear.res
     samples = cell_samples(i, points, owner, clear, margin)
     radius = float(np.max(np.hypot(*(samples - points[i]).T))) + clear.res
-    steps = np.arange(0.0, 2.0 * radius + clear.res, 0.5 * clear.res)
+    # half a raster cell per step, but at most MAX_RAY_STEPS (memory: a far cell is large)
+    step = max(0.5 * clear.res, 2.0 * radius / MAX_RAY_STEPS)
+    steps = np.arange(0.0, 2.0 * radius + step, step)
     headings = np.arange(0.0, 360.0, HEADING_STEP_DEG)
     errs = np.array([-STEERING_ERROR_DEG, 0.0, STEERING_ERROR_DEG])
     th = bearing_to_math(headings[:, None] + errs[None, :])  # [H, E]

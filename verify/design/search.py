@@ -42,6 +42,7 @@ CONTROLLER_TRIES = (
     {"check_grace": 60.0},
     {"check_grace": 90.0},
     {"check_window": 20.0},
+    {"site_margin": 40.0},
     {"rudder_gain": 2.0},
     {"rudder_gain": 4.0},
 )

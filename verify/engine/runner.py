@@ -171,6 +171,7 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
                 steps,
                 len(ids),
                 lambda ended, steps: (_stop_if_asked(), progress.chunk(ended, steps)),
+                compact=segment,
             )
             real = len(ids)
             rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)

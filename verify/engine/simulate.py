@@ -331,23 +331,102 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None)
 
 
 def run_to_end(
-    compiled, carry, keys, params, ctx, horizon_steps: int, steps: int, n_real: int, on_segment=None
+    compiled,
+    carry,
+    keys,
+    params,
+    ctx,
+    horizon_steps: int,
+    steps: int,
+    n_real: int,
+    on_segment=None,
+    compact=None,
 ):
     """Run segments until the real scenarios have all ended or the horizon is reached.
 
-    Returns the final carry and the track samples of every segment (numpy);
+    Returns the final carry and the track samples of every segment (numpy, all lanes);
     ``on_segment(ended, steps_so_far)`` is called after each segment (progress).
+
+    ``compact`` (a jitted segment, see `make_segment`) lets a long tail run on fewer
+    lanes: once at most half of the lanes are still sailing, they are gathered into the
+    smallest padded batch that holds them (`lanes`; the rest of it copies of an ended,
+    frozen lane) and run there, and their results are put back in place at the end.
+    Nothing a lane computes depends on its position in the batch (its noise comes from
+    its key and the block), so the results are the same as without compaction.
     """
     samples, first = [], 0
     horizon_blocks = -(-horizon_steps // steps)
+    n_lanes = int(carry.rec.outcome.shape[0])
+    devices = len(getattr(keys, "sharding", None).device_set) if compact is not None else 1
+    index = np.arange(n_lanes)  # the original lane of each lane of the batch now running
+    keys0, params0 = keys, params
+    full = None  # the whole batch, numpy, once compaction has begun
+    run = compiled
     while first < horizon_blocks:
-        carry, s = compiled(carry, keys, params, ctx, first)
-        samples.append(jax.tree.map(np.asarray, s))
+        carry, s = run(carry, keys, params, ctx, first)
+        s = jax.tree.map(np.asarray, s)
+        if full is not None:  # samples of all lanes: the ones not running are not alive
+            whole = jax.tree.map(
+                lambda a: np.zeros((a.shape[0], n_lanes) + a.shape[2:], a.dtype), s
+            )
+            for w, part in zip(whole, s, strict=True):
+                w[:, index] = part
+            s = type(s)(*whole)
+        samples.append(s)
         first += BLOCKS_PER_SEGMENT
-        outcome = np.asarray(carry.rec.outcome)[:n_real]
-        ended = int(np.sum(outcome != RUNNING))
+        outcome = np.asarray(carry.rec.outcome)
+        real = index < n_real
+        running = int(np.sum((outcome == RUNNING) & real))
+        ended = n_real - running
         if on_segment is not None:
-            on_segment(ended, int(np.sum(np.asarray(carry.rec.end_step)[:n_real])))
-        if ended == n_real:
+            on_segment(ended, _steps_so_far(carry, full, index, n_real))
+        if running == 0:
             break
+        if compact is not None:
+            smaller = lanes(running, devices)
+            if smaller <= len(index) // 2:
+                full, index, carry, keys, params = _compact(
+                    full, index, carry, keys0, params0, smaller, n_real
+                )
+                run = compact
+    if full is not None:
+        carry = _scatter(full, index, carry)
     return carry, samples
+
+
+def _steps_so_far(carry, full, index, n_real) -> int:
+    end = np.asarray(carry.rec.end_step)
+    if full is None:
+        return int(np.sum(end[:n_real]))
+    total = np.array(full.rec.end_step)
+    total[index] = end
+    return int(np.sum(total[:n_real]))
+
+
+def _scatter(full, index, carry):
+    """The whole batch (numpy) with the lanes of ``carry`` put back at ``index``."""
+    part = jax.tree.map(np.asarray, carry)
+
+    def put(w, p):
+        w = np.array(w)
+        w[index] = p
+        return w
+
+    return jax.tree.map(put, full, part)
+
+
+def _compact(full, index, carry, keys, params, size: int, n_real: int):
+    """Gather the running real lanes of the whole batch (``keys``, ``params``: the whole
+    batch's) into a batch of ``size``, padded with an ended lane."""
+    full = _scatter(full, index, carry) if full is not None else jax.tree.map(np.asarray, carry)
+    outcome = full.rec.outcome
+    alive = np.nonzero((outcome == RUNNING) & (np.arange(len(outcome)) < n_real))[0]
+    inert = np.nonzero(outcome != RUNNING)[0][0]
+    # the padding lanes are copies of an ended lane: frozen, whatever they compute
+    pick = np.concatenate([alive, np.full(size - len(alive), inert)])
+    sharding = keys.sharding
+    at = jnp.asarray(pick)
+    new_carry = jax.device_put(jax.tree.map(lambda a: a[pick], full), sharding)
+    new_keys = jax.device_put(keys[at], sharding)
+    new_params = jax.device_put(jax.tree.map(lambda a: a[at], params), sharding)
+    return full, pick, new_carry, new_keys, new_params
