@@ -26,11 +26,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
 
-# The project judged by its own tool: the shipped missions audited (both are known to
-# fail the stricter progress check from the cells' entry points until they are redesigned,
-# so their audits are printed, not gating), and a
-# small Brest Gulf campaign gated against regressions (see ci.toml), with a Fisher exact
-# test against the committed baseline results of the same campaign (ci-baseline/).
+# The project judged by its own tool: the shipped designed missions audited (printed, not
+# gating: see the README for what the audit still finds), and a small fixed-seed campaign
+# of the designed Brest Gulf mission gated against regressions (see ci.toml), with a
+# Fisher exact test against the committed baseline results of the same campaign
+# (ci-baseline/).
 gate: $(STAMP)
 	-$(VENV)/bin/sailverify audit campaigns/lake_tycolo/mission.toml --no-sweep --out $(OUT)/audit-lake
 	-$(VENV)/bin/sailverify audit campaigns/brest_gulf/mission.toml --no-sweep --out $(OUT)/audit-brest

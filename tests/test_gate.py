@@ -44,10 +44,11 @@ def test_sound_mission_passes(sound, capsys):
     assert "| gate check | result |" in (sound / "summary.md").read_text()
 
 
+AUTO = '"auto"'  # a fair horizon (2 ideal times): a timeout then says something
 SEEDED = {
     # the site's two headings are 10 degrees apart and the wind blows from between them
     "narrow headings": dict(
-        start=(1000, 1500), target=(1000, 2500), headings=(0, 10), wind_from=5, horizon=600.0
+        start=(1000, 1500), target=(1000, 2500), headings=(0, 10), wind_from=5, horizon=AUTO
     ),
     # a heading straight at the shore from the cell beside it
     "heading at the shore": dict(
@@ -66,7 +67,7 @@ SEEDED = {
         target=(1000, 2800),
         headings=(90, 100),
         wind_from=0,
-        horizon=1800.0,
+        horizon=AUTO,
         extra_sites=[("back", (1500, 1000), (270, 260))],
     ),
 }
@@ -88,7 +89,8 @@ def test_thresholds_from_the_gate_table_and_the_command_line(tmp_path, capsys):
         "[gate]\nmin_success = 0.0\nmax_collision = 1.0\n"
         "min_clearance_m = -1e9\nallow_unsafe_sites = true\n\n[compass]",
     )
-    c = tiny_campaign(tmp_path / "c", [("horizon_s = 900.0", "horizon_s = 300.0"), lenient])
+    short = 'horizon_s = "auto"\nhorizon_factor = 1.5'  # the shortest fair horizon
+    c = tiny_campaign(tmp_path / "c", [("horizon_s = 900.0", short), lenient])
     out = _run(load_campaign(c, scenarios=64, chunk_size=64).path, tmp_path / "out")
     code, text, _ = run_cli(["gate", out], capsys)
     assert code == 0, text

@@ -137,7 +137,7 @@ BAD_CASES = {
     "no sites": (
         dict(text=(TINY / "mission.toml").read_text().split("[[sites]]")[0]),
         "sites",
-        "missing",
+        "input to `sailverify design` only",
     ),
     "bad controller value": (
         dict(edit=("[start]", "[controller]\ncheck_window_s = -1\n\n[start]")),

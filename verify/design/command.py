@@ -186,7 +186,7 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     if given_names is not None:
         names = given_names + [f"D{i + 1}" for i in range(len(given_names), len(plan.points))]
     header = [
-        f"{m.name}: designed by `sailverify design {campaign.path.name}` "
+        f"{m.name}: designed by `sailverify design {campaign.path}`",
         f"(search seed {search_seed}, {spent / 60:.1f} min).",
         "Sites: along the shore-weighted shortest water route and on its flanks, finer in",
         "narrow water and round the target; headings: for each cell, the ordered list whose",
@@ -241,7 +241,7 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     spent = time.monotonic() - t0
     all_names = names + [f"R{i + 1}" for i in range(len(names), len(plan.points))]
     header = [
-        f"{m.name}: repaired by `sailverify repair {campaign.path.name}` "
+        f"{m.name}: repaired by `sailverify repair {campaign.path}`",
         f"(search seed {search_seed}, {spent / 60:.1f} min) from {m.path.name}.",
         "Sites without failures in the training scenarios are kept as they were.",
     ]
