@@ -160,12 +160,16 @@ def unfinished_copy(folder: Path, dest: Path) -> Path:
     return dest
 
 
-def finished_tiny(folder: Path, scenarios: int = 64, chunk_size: int = 32, horizon_s=300.0):
+# the shortest fair horizon (1.5 ideal times): the gate judges such a folder
+FAIR_SHORT = 'horizon_s = "auto"\nhorizon_factor = 1.5\nhorizon_max_s = 6000.0'
+
+
+def finished_tiny(folder: Path, scenarios: int = 64, chunk_size: int = 32, horizon=FAIR_SHORT):
     """(campaign file, results folder) of a finished short tiny-bay campaign in ``folder``."""
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import run_campaign
 
-    c = tiny_campaign(folder / "c", [("horizon_s = 900.0", f"horizon_s = {horizon_s}")])
+    c = tiny_campaign(folder / "c", [("horizon_s = 900.0", horizon)])
     out = folder / "out"
     run_campaign(load_campaign(c, scenarios=scenarios, chunk_size=chunk_size), out, quiet=True)
     return c, out
