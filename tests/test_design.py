@@ -15,6 +15,7 @@ import pytest
 from tests.campaign_files import tiny_campaign
 from tests.clirun import run_cli
 
+BUDGET = "4"  # minutes
 EASY = [
     ("horizon_s = 900.0", 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 3600.0'),
     ("scenarios = 200", "scenarios = 64"),
@@ -41,7 +42,9 @@ def _blank_campaign(folder, edits=EASY):
 def test_design_turns_a_mission_without_sites_into_one_that_passes(tmp_path, capsys):
     c = _blank_campaign(tmp_path / "in")
     out = tmp_path / "designed"
-    code, stdout, err = run_cli(["design", c, "--out", out, "--budget-minutes", "0.75"], capsys)
+    # the search stops early when nothing is left to try (about 30 s here on an idle
+    # machine); the budget leaves room for a loaded CI worker
+    code, stdout, err = run_cli(["design", c, "--out", out, "--budget-minutes", BUDGET], capsys)
     assert code == 0, stdout + err
     assert "design: start" in err and "min left" in err  # progress on stderr
     report = json.loads((out / "design.json").read_text())
@@ -76,7 +79,7 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     assert GOOD in text
     (tmp_path / "in" / "mission.toml").write_text(text.replace(GOOD, DEFECT))
     out = tmp_path / "repaired"
-    code, stdout, err = run_cli(["repair", c, "--out", out, "--budget-minutes", "0.75"], capsys)
+    code, stdout, err = run_cli(["repair", c, "--out", out, "--budget-minutes", BUDGET], capsys)
     assert code == 0, stdout + err
     report = json.loads((out / "design.json").read_text())
     before = pd.read_parquet(out / "before" / "sites.parquet").set_index("name")

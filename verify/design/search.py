@@ -203,7 +203,7 @@ class Search:
             if changed or not self.time_left():
                 continue
             if self.allow_split and len(plan.points) < self.max_sites:
-                split = self._split(plan, cost, res, tried)
+                split = self._split(plan, cost, res)
                 if split is not None:
                     plan = split
                     cost, res = self.evaluate(plan)
@@ -317,7 +317,7 @@ class Search:
         self._say("controller", trial, t_cost, f"set {_readable(best)}")
         return trial, t_cost, t_res
 
-    def _split(self, plan: Plan, cost, res, tried):
+    def _split(self, plan: Plan, cost, res):
         """A new site where the failures of the worst site whose alternatives are all
         tried ended (the median end point, if it is in clear water); None if none."""
         from verify.missions.mission import nearest_site
