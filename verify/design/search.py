@@ -243,6 +243,8 @@ class Search:
             if blame[i] <= 0 or lanes >= MAX_LANES:
                 break
             who = np.nonzero(visited[:, i])[0]
+            if len(who) == 0:  # blamed for boats that ended there without steering by it
+                continue
             alts = [
                 k
                 for k in range(len(plan.options[i]))
