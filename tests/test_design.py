@@ -163,3 +163,21 @@ def test_a_mission_without_sites_is_for_design_only(tmp_path, capsys):
         assert code == 2 and err.count("\n") == 1
         assert "sites" in err and "sailverify design" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_cell_hemmed_in_by_land_still_gets_heading_lists():
+    """Where fewer than three safe headings are far enough apart (found designing an
+    unseen part of the Brest coast), the lists come from all headings, danger weighed."""
+    import numpy as np
+
+    from verify.design.layout import HEADING_STEP_DEG, HeadingScores, best_lists
+
+    h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    safe = np.where((h == 90.0) | (h == 100.0), 1.0, 0.0)  # two safe, 10 degrees apart
+    winds = np.arange(0.0, 360.0, 5.0)
+    off = np.abs((h[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)
+    worth = np.cos(np.radians(h - 90.0))[:, None] - 10.0 * (1.0 - safe[:, None]) + 0.0 * winds
+    lists, w = best_lists(HeadingScores(h, safe, np.zeros_like(h), off > 30.0, worth), n=4)
+    assert len(lists) == 4 and lists.shape[1] == 3
+    assert lists[0][0] in (90.0, 100.0)  # the safe way out is tried first
+    assert np.all(np.diff(w) <= 0)

@@ -235,15 +235,26 @@ def list_worth(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
 
 def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: float = 30.0):
     """The ``n`` best ordered lists of ``length`` candidate headings, at least
-    ``min_gap_deg`` apart: ([n, length] compass bearings, [n] worths), best first."""
-    h = len(hs.headings_deg)
-    # only headings that are some use: safe enough, and not losing ground
+    ``min_gap_deg`` apart: ([n, length] compass bearings, [n] worths), best first.
+
+    Lists are drawn from the headings that are some use (safe from at least half of the
+    cell, or the safest there are); where too few of them are far enough apart (a cell
+    hemmed in by land), from all headings, the worth weighing their danger."""
     useful = np.nonzero((hs.safe >= 0.5) | (hs.safe == hs.safe.max()))[0]
-    idx = np.array(np.meshgrid(*[useful] * length, indexing="ij")).reshape(length, -1).T
-    gap = HEADING_STEP_DEG * np.abs((idx[:, :, None] - idx[:, None, :] + h // 2) % h - h // 2)
-    off_diag = ~np.eye(length, dtype=bool)
-    ok = np.all(np.where(off_diag, gap >= min_gap_deg, True), axis=(1, 2))
-    idx = idx[ok]
+    idx = _spread_lists(useful, len(hs.headings_deg), length, min_gap_deg)
+    if len(idx) == 0:
+        idx = _spread_lists(
+            np.arange(len(hs.headings_deg)), len(hs.headings_deg), length, min_gap_deg
+        )
     w = list_worth(hs, idx)
     top = np.argsort(-w, kind="stable")[:n]
     return hs.headings_deg[idx[top]], w[top]
+
+
+def _spread_lists(pool, h: int, length: int, min_gap_deg: float) -> np.ndarray:
+    """[T, length] ordered index lists from ``pool`` (of ``h`` candidates round the
+    circle) whose headings are pairwise at least ``min_gap_deg`` apart."""
+    idx = np.array(np.meshgrid(*[pool] * length, indexing="ij")).reshape(length, -1).T
+    gap = HEADING_STEP_DEG * np.abs((idx[:, :, None] - idx[:, None, :] + h // 2) % h - h // 2)
+    off_diag = ~np.eye(length, dtype=bool)
+    return idx[np.all(np.where(off_diag, gap >= min_gap_deg, True), axis=(1, 2))]
