@@ -53,6 +53,7 @@ def _check_horizon(campaign, cm) -> None:
     horizon is under 1.5 ideal times for some of its scenarios (the gate would)."""
     from verify.engine.campaign import HORIZON_MARGIN, sample_columns
     from verify.engine.ideal import Polar, ideal_times, water_route
+    from verify.engine.runner import short_horizons
 
     cols = sample_columns(campaign, np.arange(campaign.scenarios))
     ideal = ideal_times(
@@ -62,7 +63,7 @@ def _check_horizon(campaign, cm) -> None:
         cols["wind_speed_mps"],
         cm.mission.target_radius_m,
     )
-    short = int(np.sum(campaign.scenario_horizons(ideal) < HORIZON_MARGIN * ideal))
+    short = short_horizons({"horizon_s": campaign.scenario_horizons(ideal), "ideal_time_s": ideal})
     if short:
         key = "campaign.horizon_max_s" if campaign.horizon_factor else "campaign.horizon_s"
         raise InputError(

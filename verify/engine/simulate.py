@@ -357,7 +357,7 @@ def run_to_end(
     samples, first = [], 0
     horizon_blocks = -(-horizon_steps // steps)
     n_lanes = int(carry.rec.outcome.shape[0])
-    devices = len(getattr(keys, "sharding", None).device_set) if compact is not None else 1
+    devices = len(keys.sharding.device_set) if compact is not None else 1
     index = np.arange(n_lanes)  # the original lane of each lane of the batch now running
     keys0, params0 = keys, params
     full = None  # the whole batch, numpy, once compaction has begun
