@@ -26,7 +26,10 @@ table and the controller parameters; there is no wind anywhere in its signature.
    the progress along the target against time, over every fix of the dwell (a few metres of
    GPS noise would swamp a two-point difference at these speeds). Phase SWEEP tries
    ``sweep_n`` evenly spaced sheet values from ``sheet_min`` to ``sheet_max`` and keeps the
-   best. Then hill climbing: phase TRY holds best +- ``climb_delta``; a faster trial becomes
+   best (from tight to loose; with ``sweep_stop`` > 0, it ends early at a trial slower
+   than ``sweep_stop`` times the best so far: looser sheets only slow the boat further,
+   and near the wind they stop it). Then hill climbing: phase TRY holds best +-
+   ``climb_delta``; a faster trial becomes
    the new best (same direction again), a slower one flips the direction and goes to phase
    REF, which re-measures the best sheet so that the comparison never uses a stale speed
    (the wind changes), and back to TRY.
@@ -55,6 +58,20 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   heading either.)
 * Keeping the trim (``sail_keep``, 20 deg): after a heading change to a target this close
   to the old one, the search re-measures its trim (REF) instead of waiting and sweeping.
+* Turning away from irons (``irons_memory``, 600 s): a boat with no way on (it moved
+  less than the stall check's distance over a stall window, whatever it was doing) lies
+  with its bow near the wind, because only there is the sail slack; its compass heading
+  then is the controller's estimate of where the wind comes from. For ``irons_memory``
+  seconds after that, a turn of more than ``sail_on_course`` whose short way would cross
+  the estimate goes the long way round (a gybe, not a tack): the short way led the boat
+  into irons, and with no water speed the rudder cannot carry it through the wind. A
+  later stall refreshes the estimate. After a stall the sheet is held at
+  ``irons_sheet`` (5 deg), which bears the bow away (see `sheet_command`), until the
+  bow is abeam of the estimate or for one stall window.
+  And at a heading change (a new site, or a failed check) a heading less than
+  ``irons_skip`` (30 deg) from the estimate is skipped: the next one in the list's order
+  is taken, unless every heading of the site is that near. ``irons_memory`` 0 turns all
+  three off.
 * Integral rudder (``rudder_ki``, default 0 = the paper's proportional rudder): the
   integral of the error since the heading change (conditional integration: it grows
   only while the command stays inside the rudder's limits, and not past 90 degrees of
@@ -133,6 +150,7 @@ class ControllerParams(NamedTuple):
     sheet_min: float = deg_to_rad(15.0)  # smallest mainsheet tried (rad); 0 would spin the boat
     sheet_max: float = math.pi / 3  # largest mainsheet length tried (rad); see below
     sweep_n: int = 7  # sheet values of the global sweep (>= 2), evenly spaced
+    sweep_stop: float = 0.5  # the sweep ends at a trial this much slower than the best (-)
     climb_delta: float = 0.05  # hill-climbing step (rad)
     sail_on_course: float = deg_to_rad(20.0)  # heading error below which the sweep starts (rad)
     sail_settle: float = 5.0  # time a new sheet value settles before measuring (s, >= 0)
@@ -147,6 +165,9 @@ class ControllerParams(NamedTuple):
     stall_speed: float = 0.15  # slower than this over a window is a stall (m/s); 0: off
     sail_keep: float = deg_to_rad(20.0)  # a new target this close keeps the trim (rad)
     rudder_ki: float = 0.0  # integral gain (rad of rudder per rad s of error); 0: off
+    irons_memory: float = 600.0  # after a stall, turn away from its heading this long (s)
+    irons_sheet: float = deg_to_rad(5.0)  # sheet held for a stall window after one (rad)
+    irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
 
 
 # The paper's literal controller (`[controller] preset = "paper"`): no hysteresis, no
@@ -156,7 +177,9 @@ PAPER = dict(
     unpin_after=math.inf,
     stall_speed=0.0,
     sail_keep=0.0,
+    sweep_stop=0.0,
     rudder_ki=0.0,
+    irons_memory=0.0,
 )
 
 
@@ -188,6 +211,9 @@ class ControllerState(NamedTuple):
     stall_x: jnp.ndarray  # fix at the start of the stall window (m)
     stall_y: jnp.ndarray
     rudder_i: jnp.ndarray  # integral of the heading error since the heading change (rad s)
+    upwind: jnp.ndarray  # compass at the last stall: where the wind comes from, roughly (rad)
+    upwind_age: jnp.ndarray  # time since that stall (s); inf: none yet
+    bearing_away: jnp.ndarray  # bool: the sheet is at irons_sheet to bear away from it
 
 
 class Commands(NamedTuple):
@@ -238,6 +264,9 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         stall_x=zero,
         stall_y=zero,
         rudder_i=zero,
+        upwind=zero,
+        upwind_age=zero + jnp.inf,
+        bearing_away=izero > 0,
     )
 
 
@@ -260,6 +289,12 @@ def site_with_margin(x, y, points, current, margin):
 def sheet_command(cs: ControllerState, cp: ControllerParams):
     """The sheet the search holds in its current phase (rad).
 
+    While bearing away (for at most one stall window after the boat was found with no way
+    on, until the bow is abeam of where it was), ``irons_sheet``: the sail draws as soon
+    as the bow is more than that off the wind, and with the sheet that tight its torque
+    turns the bow away from the wind and gives the boat way (with a loose sheet the sail
+    is slack over a wider angle, and where it draws it turns the bow up into the wind).
+
     In any phase, once the boat has been off course (compass error beyond
     ``sail_on_course``) for ``unpin_after`` seconds, the sheet steps through the sweep's
     values instead, one every trial period, because a trim can pin the boat against its
@@ -273,7 +308,8 @@ def sheet_command(cs: ControllerState, cp: ControllerParams):
     k = jnp.floor(late / (cp.sail_settle + cp.sail_dwell)).astype(jnp.int32) % cp.sweep_n
     held = cp.sheet_min + step * k
     search = jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))
-    return jnp.where(unpinning, held, search)
+    # no way on a moment ago: a tight sheet, whose sail turns the bow off the wind
+    return jnp.where(cs.bearing_away, cp.irons_sheet, jnp.where(unpinning, held, search))
 
 
 def rudder_law(e, cp: ControllerParams, integral=0.0):
@@ -282,6 +318,30 @@ def rudder_law(e, cp: ControllerParams, integral=0.0):
     prop = -jnp.clip(cp.rudder_gain * e + cp.rudder_ki * integral, -cp.rudder_max, cp.rudder_max)
     lock = jnp.where(e >= 0.0, -cp.rudder_max, cp.rudder_max)
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
+
+
+def turn_error(e, compass, upwind, upwind_age, cp: ControllerParams):
+    """The heading error to steer by (rad): ``e`` itself, or, while the estimate of the
+    wind's direction ``upwind`` (rad) is younger than ``irons_memory`` (s), the long way
+    round (``e`` -+ 2 pi, so the rudder locks the other way) when the short way of a turn
+    of more than ``sail_on_course`` would pass through it."""
+    d = wrap_pi(upwind - compass)
+    crosses = (d * e >= 0.0) & (jnp.abs(d) <= jnp.abs(e)) & (jnp.abs(e) > cp.sail_on_course)
+    away = crosses & (upwind_age < cp.irons_memory)
+    return jnp.where(away, jnp.where(e >= 0.0, e - 2.0 * jnp.pi, e + 2.0 * jnp.pi), e)
+
+
+def skip_upwind(headings, count, first, upwind, upwind_age, cp: ControllerParams):
+    """The heading to take at a heading change (index into the site's ``headings``, rad):
+    the first one from ``first`` on, in the list's (cyclic) order, that is more than
+    ``irons_skip`` away from the estimate of the wind's direction ``upwind`` (rad) while
+    the estimate is younger than ``irons_memory`` (s); ``first`` when none is, or with
+    no estimate."""
+    j = jnp.arange(headings.shape[-1])
+    order = (first + j) % count
+    near = jnp.abs(wrap_pi(headings[order] - upwind)) < cp.irons_skip
+    ok = (j < count) & ~(near & (upwind_age < cp.irons_memory))
+    return jnp.where(ok.any(), order[jnp.argmax(ok)], first)
 
 
 def integrate_error(integral, e, cp: ControllerParams, dt, active):
@@ -342,9 +402,12 @@ def _sail_search(
     in_sweep, in_try = cs.phase == SWEEP, cs.phase == TRY
     sweep_idx = cs.sweep_idx + jnp.where(in_sweep, 1, 0)
     keep_best = (in_sweep | in_try) & better  # the trial beats the best: it becomes the best
+    # the sheets go from tight to loose: one much slower than the best is past it, and
+    # looser ones would only slow the boat further (a close-hauled boat to a stop)
+    past = (cp.sweep_stop > 0.0) & (cs.best_speed > 0.0) & (speed < cp.sweep_stop * cs.best_speed)
     phase_next = jnp.where(
         in_sweep,
-        jnp.where(sweep_idx >= cp.sweep_n, TRY, SWEEP),
+        jnp.where((sweep_idx >= cp.sweep_n) | past, TRY, SWEEP),
         jnp.where(in_try & ~better, REF, TRY),
     )
     climb_dir = jnp.where(in_try & ~better, -cs.climb_dir, cs.climb_dir)
@@ -421,27 +484,41 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     along = dx * lookup.east[old_at, cs.heading_idx] + dy * lookup.north[old_at, cs.heading_idx]
     dist = jnp.sqrt(dx * dx + dy * dy)
     missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
-    # stall check: during the grace period, every stall_window of GPS time, a boat on its
-    # heading (by the compass) that moved less than stall_speed * stall_window has
-    # stalled on it (in irons): next heading. Off its heading it is still turning.
+    # stall check: every stall_window of GPS time, a boat that moved less than
+    # stall_speed * stall_window has no way on: its compass is the new estimate of the
+    # wind's direction. During the grace period, a boat on its heading (by the compass)
+    # has stalled on it (in irons): next heading. Off its heading it is still turning.
     old_target = lookup.headings[old_at, cs.heading_idx]
     on_old = r.compass_ok & (jnp.abs(wrap_pi(old_target - r.compass)) <= cp.sail_on_course)
     stall_t = jnp.where(fix, cs.stall_t + dt, cs.stall_t)
-    stall_due = fix & (cs.check_t < 0.0) & (stall_t >= cp.stall_window)
+    window_due = fix & (stall_t >= cp.stall_window)
+    stall_due = window_due & (cs.check_t < 0.0)
     sx, sy = gx - cs.stall_x, gy - cs.stall_y
     reach = cp.stall_speed * cp.stall_window
-    stalled = (sx * sx + sy * sy < reach * reach) & on_old
+    slow = sx * sx + sy * sy < reach * reach
+    stalled = slow & on_old
+    no_way = window_due & slow & r.compass_ok
+    upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
+    upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
+    abeam = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > 0.5 * jnp.pi)
+    bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~abeam
+    bearing_away = bearing_away & (cp.irons_memory > 0.0)
     switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
     heading_idx = jnp.where(
         site_changed, 0, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
     ).astype(jnp.int32)
     restart = site_changed | switched
+    heading_idx = jnp.where(
+        restart,
+        skip_upwind(lookup.headings[at], count, heading_idx, upwind, upwind_age, cp),
+        heading_idx,
+    ).astype(jnp.int32)
     check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))
     # With no grace period the checkpoint is the fix at the heading change itself.
     move_check = restart | grace_over | due
     check_x = jnp.where(move_check, gx, cs.check_x)
     check_y = jnp.where(move_check, gy, cs.check_y)
-    move_stall = restart | stall_due
+    move_stall = restart | window_due
     stall_t = jnp.where(move_stall, 0.0, stall_t)
     stall_x = jnp.where(move_stall, gx, cs.stall_x)
     stall_y = jnp.where(move_stall, gy, cs.stall_y)
@@ -457,11 +534,13 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         cs, fix, gx, gy, east, north, r.compass_ok, on_course, restart, keep, cp, dt
     )
 
-    # 5. Rudder: PI on the heading error; the integral restarts with the heading.
+    # 5. Rudder: PI on the heading error (the long way round, away from irons); the
+    # integral restarts with the heading.
     steering = r.compass_ok & (site >= 0)
+    turn = turn_error(error, r.compass, upwind, upwind_age, cp)
     integral = jnp.where(restart, 0.0, cs.rudder_i)
-    integral = integrate_error(integral, error, cp, dt, steering).astype(cs.rudder_i.dtype)
-    rudder = jnp.where(steering, rudder_law(error, cp, integral), cs.rudder).astype(cs.rudder.dtype)
+    integral = integrate_error(integral, turn, cp, dt, steering).astype(cs.rudder_i.dtype)
+    rudder = jnp.where(steering, rudder_law(turn, cp, integral), cs.rudder).astype(cs.rudder.dtype)
 
     new = cs._replace(
         site=site.astype(jnp.int32),
@@ -474,6 +553,9 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         stall_x=stall_x,
         stall_y=stall_y,
         rudder_i=integral,
+        upwind=upwind,
+        upwind_age=upwind_age,
+        bearing_away=bearing_away,
         **search,
     )
     out = ControllerOutput(

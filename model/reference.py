@@ -127,11 +127,16 @@ def controller_init(cp):
         "stall_x": 0.0,
         "stall_y": 0.0,
         "rudder_i": 0.0,
+        "upwind": 0.0,
+        "upwind_age": math.inf,
+        "bearing_away": False,
     }
 
 
 def held_sheet(c, cp):
     """Sheet held in the current phase of the search."""
+    if c["bearing_away"]:
+        return cp["irons_sheet"]  # no way on a moment ago: bear away
     if c["off_course_t"] >= cp["unpin_after"]:
         # pinned off course: step through the sweep's sheets, one per trial period
         period = cp["sail_settle"] + cp["sail_dwell"]
@@ -146,6 +151,11 @@ def held_sheet(c, cp):
         s = c["best_sheet"] + c["climb_dir"] * cp["climb_delta"]
         return min(max(s, cp["sheet_min"]), cp["sheet_max"])
     return c["best_sheet"]
+
+
+def no_way_age(c, no_way, dt):
+    """The wind estimate's age after this tick (s)."""
+    return 0.0 if no_way else c["upwind_age"] + dt
 
 
 def _fit_start():
@@ -186,6 +196,7 @@ def controller_step(c, r, table, cp, dt):
     Returns (new state, output dict).
     """
     c = dict(c)
+    away_before = c["bearing_away"]  # the sheet of a trial that ends here was held with this
     fix = r["gps_ok"]
     gx, gy = r["gps_x"], r["gps_y"]
     points, headings = table["points"], table["headings"]
@@ -213,24 +224,28 @@ def controller_step(c, r, table, cp, dt):
     # Course check of the heading held so far.
     switched = False
     grace_over = due = False
-    stall_due = False
+    window_due = no_way = False
     if fix:
         prev = c["check_t"]
         c["check_t"] = prev + dt
         grace_over = prev < 0.0 <= c["check_t"]
         due = c["check_t"] >= cp["check_window"]
         c["stall_t"] += dt
-        stall_due = prev < 0.0 and c["stall_t"] >= cp["stall_window"]
+        window_due = c["stall_t"] >= cp["stall_window"]
+        stall_due = prev < 0.0 and window_due
+        # no way on: moved less than stall_speed over the window
+        sx, sy = gx - c["stall_x"], gy - c["stall_y"]
+        limit = cp["stall_speed"] * cp["stall_window"]
+        slow = sx * sx + sy * sy < limit * limit
+        no_way = window_due and slow and r["compass_ok"]
+        if no_way:
+            c["upwind"] = r["compass"]  # the bow lies near the wind: remember where
         on_old = False
         if stall_due and not site_changed and r["compass_ok"]:
             old_heading = headings[old_site][c["heading_idx"]]
             on_old = abs(_wrap(old_heading - r["compass"])) <= cp["sail_on_course"]
-        if stall_due and not site_changed and on_old:
-            # stalled on its heading: moved less than stall_speed over the window
-            sx, sy = gx - c["stall_x"], gy - c["stall_y"]
-            limit = cp["stall_speed"] * cp["stall_window"]
-            if sx * sx + sy * sy < limit * limit:
-                switched = True
+        if stall_due and not site_changed and on_old and slow:
+            switched = True  # stalled on its heading
         if due and not site_changed and not switched:
             # course over ground within check_tol of the heading? (no movement: a miss)
             dx, dy = gx - c["check_x"], gy - c["check_y"]
@@ -246,14 +261,30 @@ def controller_step(c, r, table, cp, dt):
     elif switched:
         c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
     restart = site_changed or switched
+    if restart and no_way_age(c, no_way, dt) < cp["irons_memory"]:
+        # skip headings near the wind's estimate, in the list's order, unless all are
+        hs, first = headings[site], c["heading_idx"]
+        for j in range(len(hs)):
+            k = (first + j) % len(hs)
+            if abs(_wrap(hs[k] - c["upwind"])) >= cp["irons_skip"]:
+                c["heading_idx"] = k
+                break
     if restart:
         c["check_t"] = -cp["check_grace"]
     elif due:
         c["check_t"] = 0.0
     if restart or grace_over or due:
         c["check_x"], c["check_y"] = gx, gy
-    if restart or stall_due:
+    if restart or window_due:
         c["stall_t"], c["stall_x"], c["stall_y"] = 0.0, gx, gy
+    c["upwind_age"] = no_way_age(c, no_way, dt)
+    abeam = r["compass_ok"] and abs(_wrap(r["compass"] - c["upwind"])) > 0.5 * math.pi
+    c["bearing_away"] = (
+        (no_way or c["bearing_away"])
+        and c["upwind_age"] < cp["stall_window"]
+        and not abeam
+        and cp["irons_memory"] > 0.0
+    )
     old_target = headings[old_site][c_heading_before] if old_site >= 0 else None
     c["site"] = site
 
@@ -287,12 +318,17 @@ def controller_step(c, r, table, cp, dt):
                 _mark(c, gx, gy)
             if c["trial_t"] >= cp["sail_settle"] + cp["sail_dwell"]:
                 speed = _fitted_speed(c, p, dt)
-                sheet = held_sheet({**c, "off_course_t": off_before}, cp)
+                sheet = held_sheet(
+                    {**c, "off_course_t": off_before, "bearing_away": away_before}, cp
+                )
                 if c["phase"] == SWEEP:
-                    if speed > c["best_speed"]:
+                    # much slower than the best: past it, the looser sheets are slower still
+                    best = c["best_speed"]
+                    past = cp["sweep_stop"] > 0.0 and best > 0.0 and speed < cp["sweep_stop"] * best
+                    if speed > best:
                         c["best_sheet"], c["best_speed"] = sheet, speed
                     c["sweep_idx"] += 1
-                    if c["sweep_idx"] >= cp["sweep_n"]:
+                    if c["sweep_idx"] >= cp["sweep_n"] or past:
                         c["phase"] = TRY
                 elif c["phase"] == TRY:
                     if speed > c["best_speed"]:
@@ -320,13 +356,23 @@ def controller_step(c, r, table, cp, dt):
     if restart:
         c["rudder_i"] = 0.0
     if r["compass_ok"] and site >= 0:
-        if abs(error) > 0.5 * math.pi:
-            rudder = -cp["rudder_max"] if error >= 0.0 else cp["rudder_max"]
+        # the long way round when the short way would pass through the wind's estimate
+        turn = error
+        d = _wrap(c["upwind"] - r["compass"])
+        if (
+            c["upwind_age"] < cp["irons_memory"]
+            and d * error >= 0.0
+            and abs(d) <= abs(error)
+            and abs(error) > cp["sail_on_course"]
+        ):
+            turn = error - 2.0 * math.pi if error >= 0.0 else error + 2.0 * math.pi
+        if abs(turn) > 0.5 * math.pi:
+            rudder = -cp["rudder_max"] if turn >= 0.0 else cp["rudder_max"]
         else:
-            grown = c["rudder_i"] + error * dt
-            if abs(cp["rudder_gain"] * error + cp["rudder_ki"] * grown) <= cp["rudder_max"]:
+            grown = c["rudder_i"] + turn * dt
+            if abs(cp["rudder_gain"] * turn + cp["rudder_ki"] * grown) <= cp["rudder_max"]:
                 c["rudder_i"] = grown
-            u = cp["rudder_gain"] * error + cp["rudder_ki"] * c["rudder_i"]
+            u = cp["rudder_gain"] * turn + cp["rudder_ki"] * c["rudder_i"]
             rudder = -min(max(u, -cp["rudder_max"]), cp["rudder_max"])
         c["rudder"] = rudder
 

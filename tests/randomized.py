@@ -173,6 +173,9 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         stall_x=f(x + rng.normal(0, 30, n)),
         stall_y=f(y + rng.normal(0, 30, n)),
         rudder_i=f(rng.normal(0, 0.5, n)),
+        upwind=f(np.zeros(n)),  # drawn below
+        upwind_age=f(np.zeros(n)),
+        bearing_away=np.zeros(n, bool),
     )
     state = SimState(
         boat=boat,
@@ -192,6 +195,22 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         wind_shift=f(rng.normal(size=n)),
         wind_gust=f(rng.normal(size=n)),
     )
+    # drawn last, so that the other fields' draws do not depend on them
+    cp = cp._replace(
+        irons_memory=f(np.where(u(0, 1) < 0.2, 0.0, whole(u(0.0, 900.0)))),
+        irons_sheet=f(u(0.0, 0.5)),
+        irons_skip=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 2.0))),
+        sweep_stop=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 1.0))),
+    )
+    never = u(0, 1) < 0.3  # no stall yet, or one near the end of the memory
+    end = np.where(u(0, 1) < 0.5, cp.irons_memory, cp.stall_window)  # of the memory or the hold
+    near_end = _near(rng, n, end, dt, 0.5, u(0, 1) * cp.irons_memory).clip(0.0)
+    ctrl = ctrl._replace(
+        upwind=f(u(-math.pi, math.pi)),
+        upwind_age=f(np.where(never, np.inf, near_end)),
+        bearing_away=u(0, 1) < 0.5,
+    )
+    state = state._replace(ctrl=ctrl)
     params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)
     return state, noise, params, f(dt)
 

@@ -82,6 +82,62 @@ def test_a_stall_inside_the_no_go_zone_is_given_up_quickly(preset, tmp_path):
 
 
 @pytest.mark.parametrize("preset", PRESETS)
+def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
+    """Wind from 0, no waves, no wind shift, headings [10, 60], start heading 20: the boat
+    luffs up onto 10, inside the no-go zone, and comes to rest 9 deg off the wind. There
+    the model's sail is slack for every sheet of the search (it is slack within the
+    sheet's angle of the wind) and the rudder has no water to bite on: the paper's
+    controller lies in irons for the rest of the run. Ours finds the boat with no way on,
+    takes its compass as the wind's estimate, holds the sheet at 5 deg (the sail draws,
+    and its torque bears the bow away) and sails away from where it lay (at 1547, 327).
+    (On heading 60 with the search's tightest sheets, 15 to 20 deg, the sail's torque
+    then beats the rudder and the boat loops for a while before the search eases the
+    sheet: the sail search's own trouble, left for the mission's sheet_min to avoid.)"""
+    rows, tr = _run(
+        tmp_path,
+        preset,
+        start=(1500, 300),
+        target=(2900, 2900),
+        headings=(10, 60),
+        wind_from=0,
+        horizon=900.0,
+        n=2,
+        start_heading=20.0,
+    )
+    late = tr[tr["t_s"] > 400]
+    if preset == "paper":
+        in_irons = _bearing_gap(late["heading_deg"], late["wind_from_deg"]) < 12.0
+        assert late["speed_mps"].max() < 0.05 and in_irons.all()
+    else:
+        assert (late["speed_mps"] > 0.3).mean() > 0.8
+        assert np.hypot(late["x_m"].iloc[-1] - 1547.0, late["y_m"].iloc[-1] - 327.0) > 300.0
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_a_close_hauled_sweep_stops_before_the_sheets_that_stop_the_boat(preset, tmp_path):
+    """Wind from 0, heading 50 (close-hauled; under way from the start): the sweep goes
+    from 15 to 60 deg of sheet, and at 50 and more the sail is slack this near the wind,
+    so the paper's whole sweep brings the boat to a stop; ours ends the sweep at the
+    first trial at half the best speed and climbs from the best, keeping way on."""
+    rows, tr = _run(
+        tmp_path,
+        preset,
+        start=(1500, 300),
+        target=(2900, 2900),
+        headings=(50, 120),
+        wind_from=0,
+        horizon=240.0,
+        n=2,
+        start_heading=50.0,
+    )
+    sweep = tr[(tr["t_s"] > 20.0) & (tr["t_s"] < 200.0)]
+    if preset == "paper":
+        assert sweep["speed_mps"].min() < 0.1
+    else:
+        assert sweep["speed_mps"].min() > 0.25, sweep["speed_mps"].min()
+
+
+@pytest.mark.parametrize("preset", PRESETS)
 def test_gps_noise_along_a_cell_edge_does_not_flip_the_site(preset, tmp_path):
     """Two sites 200 m apart north-south, both steering east, the boat starting on the
     edge between them; 3 m of GPS noise. The paper's nearest-site rule flips at nearly

@@ -56,6 +56,8 @@ typedef struct {
     float fit_n, fit_t, fit_tt, fit_p, fit_tp;
     float check_t, check_x, check_y, rudder;
     float off_course_t, stall_t, stall_x, stall_y, rudder_i;
+    float upwind, upwind_age; /* compass at the last stall (rad), time since (s) */
+    int32_t bearing_away;     /* nonzero: the sheet is at SV_IRONS_SHEET to bear away */
 } sv_state;
 
 enum { SV_WAIT = 0, SV_SWEEP = 1, SV_TRY = 2, SV_REF = 3, SV_NO_SITE = -1 };
@@ -91,6 +93,9 @@ static float clampf(float x, float lo, float hi)
 static float sheet_command(const sv_state *s)
 {
     float step = (SV_SHEET_MAX - SV_SHEET_MIN) / (float)(SV_SWEEP_N - 1);
+    if (s->bearing_away) {
+        return SV_IRONS_SHEET; /* no way on a moment ago: bear away */
+    }
     if (s->off_course_t >= SV_UNPIN_AFTER) {
         /* pinned off course: step through the sweep's sheets, one per trial period */
         const float period = SV_SAIL_SETTLE + SV_SAIL_DWELL;
@@ -146,6 +151,9 @@ void sv_init(sv_state *s)
     s->stall_x = 0.0f;
     s->stall_y = 0.0f;
     s->rudder_i = 0.0f;
+    s->upwind = 0.0f;
+    s->upwind_age = INFINITY;
+    s->bearing_away = 0;
 }
 
 static float site_d2(int32_t i, float x, float y)
@@ -193,15 +201,24 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const float along = dx * sv_east[old_at][c.heading_idx] + dy * sv_north[old_at][c.heading_idx];
     const float dist = sqrtf(dx * dx + dy * dy);
     const int missed = along < dist * SV_CHECK_COS_TOL || dist == 0.0f;
-    /* stall check during the grace period */
+    /* stall check: no way on over a window gives the wind's estimate (the compass); on
+     * its heading during the grace period, the boat has stalled on it */
     float stall_t = fix ? c.stall_t + dt : c.stall_t;
-    const int stall_due = fix && c.check_t < 0.0f && stall_t >= SV_STALL_WINDOW;
+    const int window_due = fix && stall_t >= SV_STALL_WINDOW;
+    const int stall_due = window_due && c.check_t < 0.0f;
     const float sx = gx - c.stall_x, sy = gy - c.stall_y;
     const float reach = SV_STALL_SPEED * SV_STALL_WINDOW;
+    const int slow = sx * sx + sy * sy < reach * reach;
     const float old_target = sv_headings[old_at][c.heading_idx];
     const float old_error = wrap_pi(old_target - in->compass);
     const int on_old = in->compass_ok != 0 && fabsf(old_error) <= SV_SAIL_ON_COURSE;
-    const int stalled = sx * sx + sy * sy < reach * reach && on_old;
+    const int stalled = slow && on_old;
+    const int no_way = window_due && slow && in->compass_ok != 0;
+    s->upwind = no_way ? in->compass : c.upwind;
+    s->upwind_age = no_way ? 0.0f : c.upwind_age + dt;
+    const int abeam = in->compass_ok != 0 && fabsf(wrap_pi(in->compass - s->upwind)) > SV_HALF_PI;
+    s->bearing_away = (no_way || c.bearing_away) && s->upwind_age < SV_STALL_WINDOW && !abeam
+        && SV_IRONS_MEMORY > 0.0f;
     const int switched = ((due && missed) || (stall_due && stalled)) && !site_changed;
     int32_t heading_idx = c.heading_idx;
     if (site_changed) {
@@ -210,6 +227,16 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         heading_idx = (c.heading_idx + 1) % sv_counts[at];
     }
     const int restart = site_changed || switched;
+    if (restart && s->upwind_age < SV_IRONS_MEMORY) {
+        /* skip headings near the wind's estimate, in the list's order, unless all are */
+        for (int32_t j = 0; j < sv_counts[at]; ++j) {
+            const int32_t k = (heading_idx + j) % sv_counts[at];
+            if (fabsf(wrap_pi(sv_headings[at][k] - s->upwind)) >= SV_IRONS_SKIP) {
+                heading_idx = k;
+                break;
+            }
+        }
+    }
     if (restart) {
         check_t = -SV_CHECK_GRACE;
     } else if (due) {
@@ -222,8 +249,8 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         s->check_x = gx;
         s->check_y = gy;
     }
-    s->stall_t = (restart || stall_due) ? 0.0f : stall_t;
-    if (restart || stall_due) {
+    s->stall_t = (restart || window_due) ? 0.0f : stall_t;
+    if (restart || window_due) {
         s->stall_x = gx;
         s->stall_y = gy;
     }
@@ -288,8 +315,11 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
                     s->best_sheet = held;
                     s->best_speed = speed;
                 }
+                /* much slower than the best: past it, looser sheets are slower still */
+                const int past = SV_SWEEP_STOP > 0.0f && c.best_speed > 0.0f
+                    && speed < SV_SWEEP_STOP * c.best_speed;
                 s->sweep_idx = c.sweep_idx + 1;
-                s->phase = s->sweep_idx >= SV_SWEEP_N ? SV_TRY : SV_SWEEP;
+                s->phase = (s->sweep_idx >= SV_SWEEP_N || past) ? SV_TRY : SV_SWEEP;
             } else if (c.phase == SV_TRY) {
                 if (better) {
                     s->best_sheet = held;
@@ -314,15 +344,20 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         }
     }
 
-    /* 5. Rudder: PI with conditional integration; held without a compass. */
+    /* 5. Rudder: PI with conditional integration; held without a compass. The long way
+     * round when the short way would pass through the wind's estimate. */
     float integral = restart ? 0.0f : c.rudder_i;
     if (in->compass_ok && site >= 0) {
-        const float grown = integral + error * dt;
-        if (fabsf(error) <= SV_HALF_PI
-            && fabsf(SV_RUDDER_GAIN * error + SV_RUDDER_KI * grown) <= SV_RUDDER_MAX) {
+        const float d = wrap_pi(s->upwind - in->compass);
+        const int away = s->upwind_age < SV_IRONS_MEMORY && d * error >= 0.0f
+            && fabsf(d) <= fabsf(error) && fabsf(error) > SV_SAIL_ON_COURSE;
+        const float turn = away ? (error >= 0.0f ? error - SV_TWO_PI : error + SV_TWO_PI) : error;
+        const float grown = integral + turn * dt;
+        if (fabsf(turn) <= SV_HALF_PI
+            && fabsf(SV_RUDDER_GAIN * turn + SV_RUDDER_KI * grown) <= SV_RUDDER_MAX) {
             integral = grown;
         }
-        s->rudder = rudder_law(error, integral);
+        s->rudder = rudder_law(turn, integral);
     }
     s->rudder_i = integral;
     out->rudder = s->rudder;
@@ -366,6 +401,7 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_SHEET_MIN {_f(cp.sheet_min)}",
         f"#define SV_SHEET_MAX {_f(cp.sheet_max)}",
         f"#define SV_SWEEP_N {int(cp.sweep_n)}",
+        f"#define SV_SWEEP_STOP {_f(cp.sweep_stop)}",
         f"#define SV_CLIMB_DELTA {_f(cp.climb_delta)}",
         f"#define SV_SAIL_ON_COURSE {_f(cp.sail_on_course)}",
         f"#define SV_SAIL_SETTLE {_f(cp.sail_settle)}",
@@ -379,6 +415,9 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_STALL_SPEED {_f(cp.stall_speed)}",
         f"#define SV_SAIL_KEEP {_f(cp.sail_keep)}",
         f"#define SV_RUDDER_KI {_f(cp.rudder_ki)}",
+        f"#define SV_IRONS_MEMORY {_f(cp.irons_memory)}",
+        f"#define SV_IRONS_SHEET {_f(cp.irons_sheet)}",
+        f"#define SV_IRONS_SKIP {_f(cp.irons_skip)}",
         "",
         "/* reference points (m) of the sites, in order */",
         f"static const float sv_points[SV_N_SITES][2] = {{\n{rows(pts)}\n}};",

@@ -45,6 +45,7 @@ CONTROLLER_KEYS = {
     "sheet_min_deg": ("sheet_min", _deg, dict(min=0.0, max=90.0)),
     "sheet_max_deg": ("sheet_max", _deg, dict(min=0.0, min_open=True, max=90.0)),
     "sweep_n": ("sweep_n", int, None),
+    "sweep_stop": ("sweep_stop", _same, dict(min=0.0, max=1.0)),
     "climb_delta_deg": ("climb_delta", _deg, dict(min=0.0, min_open=True, max=45.0)),
     "sail_on_course_deg": ("sail_on_course", _deg, dict(min=0.0, min_open=True, max=180.0)),
     "sail_settle_s": ("sail_settle", _same, dict(min=0.0)),
@@ -58,6 +59,9 @@ CONTROLLER_KEYS = {
     "stall_speed_mps": ("stall_speed", _same, dict(min=0.0)),
     "sail_keep_deg": ("sail_keep", _deg, dict(min=0.0, max=180.0)),
     "rudder_ki": ("rudder_ki", _same, dict(min=0.0)),
+    "irons_memory_s": ("irons_memory", _same, dict(min=0.0)),
+    "irons_sheet_deg": ("irons_sheet", _deg, dict(min=0.0, max=90.0)),
+    "irons_skip_deg": ("irons_skip", _deg, dict(min=0.0, max=180.0)),
 }
 PRESETS = ("sailverify", "paper")
 # Boat parameters p1..p11 and their bounds (friction and wave torque may be 0).
