@@ -58,7 +58,8 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   heading either.)
 * Keeping the trim (``sail_keep``, 20 deg): after a heading change to a target this close
   to the old one, the search re-measures its trim (REF) instead of waiting and sweeping.
-* Turning away from irons (``irons_memory``, 600 s): a boat with no way on (it moved
+* Turning away from irons (``irons_memory``, off by default; 600 s is a good value where
+  there is room: `sailverify design` tries it): a boat with no way on (it moved
   less than the stall check's distance over a stall window, whatever it was doing) lies
   with its bow near the wind, because only there is the sail slack; its compass heading
   then is the controller's estimate of where the wind comes from. For ``irons_memory``
@@ -150,7 +151,7 @@ class ControllerParams(NamedTuple):
     sheet_min: float = deg_to_rad(15.0)  # smallest mainsheet tried (rad); 0 would spin the boat
     sheet_max: float = math.pi / 3  # largest mainsheet length tried (rad); see below
     sweep_n: int = 7  # sheet values of the global sweep (>= 2), evenly spaced
-    sweep_stop: float = 0.5  # the sweep ends at a trial this much slower than the best (-)
+    sweep_stop: float = 0.0  # the sweep ends at a trial this much slower than the best (-)
     climb_delta: float = 0.05  # hill-climbing step (rad)
     sail_on_course: float = deg_to_rad(20.0)  # heading error below which the sweep starts (rad)
     sail_settle: float = 5.0  # time a new sheet value settles before measuring (s, >= 0)
@@ -165,7 +166,7 @@ class ControllerParams(NamedTuple):
     stall_speed: float = 0.15  # slower than this over a window is a stall (m/s); 0: off
     sail_keep: float = deg_to_rad(20.0)  # a new target this close keeps the trim (rad)
     rudder_ki: float = 0.0  # integral gain (rad of rudder per rad s of error); 0: off
-    irons_memory: float = 600.0  # after a stall, turn away from its heading this long (s)
+    irons_memory: float = 0.0  # after a stall, turn away from it this long (s); 0: off
     irons_sheet: float = deg_to_rad(5.0)  # sheet held for a stall window after one (rad)
     irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
 

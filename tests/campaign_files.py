@@ -176,12 +176,18 @@ def finished_tiny(folder: Path, scenarios: int = 64, chunk_size: int = 32, horiz
 
 
 def preset_run(
-    folder: Path, preset: str, start_heading=None, extra_campaign="", sites=None, **kw
+    folder: Path,
+    preset: str,
+    start_heading=None,
+    extra_campaign="",
+    sites=None,
+    controller="",
+    **kw,
 ) -> Path:
-    """Run a `purpose_built` campaign (kw) with the controller ``preset``, no waves, and
-    the boat put in the water on ``start_heading`` (default: the site's first heading);
-    ``sites`` replaces the mission's sites (none at the start then). Returns the results
-    folder."""
+    """Run a `purpose_built` campaign (kw) with the controller ``preset`` (and the
+    ``[controller]`` lines ``controller``), no waves, and the boat put in the water on
+    ``start_heading`` (default: the site's first heading); ``sites`` replaces the
+    mission's sites (none at the start then). Returns the results folder."""
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import run_campaign
 
@@ -202,7 +208,7 @@ def preset_run(
     if start_heading is not None:
         first = f"heading_deg = {float(kw['headings'][0])}"
         text = text.replace(first, f"heading_deg = {float(start_heading)}")
-    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n')
+    m.write_text(text + f'\n[controller]\npreset = "{preset}"\n{controller}\n')
     c.write_text(c.read_text() + "\n[waves]\np11 = 0.0\n" + extra_campaign)
     run_campaign(load_campaign(c), folder / "out", quiet=True)
     return folder / "out"

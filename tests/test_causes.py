@@ -42,11 +42,10 @@ CASES = {
     "escaped": dict(
         start=(2000, 500), target=(500, 2500), headings=(90, 100), wind_from=0, horizon=900.0
     ),
-    # past the arrival circle: about 60 m off its centre with a 30 m radius (the boat
-    # settles on heading 90 about 50 m south of its start, after the sweep's first sheets)
+    # past the arrival circle: 70 m off its centre with a 30 m radius
     "missed_target": dict(
         start=(500, 1500),
-        target=(2000, 1510),
+        target=(2000, 1545),
         headings=(90, 95),
         wind_from=0,
         horizon=900.0,

@@ -87,7 +87,8 @@ def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
     luffs up onto 10, inside the no-go zone, and comes to rest 9 deg off the wind. There
     the model's sail is slack for every sheet of the search (it is slack within the
     sheet's angle of the wind) and the rudder has no water to bite on: the paper's
-    controller lies in irons for the rest of the run. Ours finds the boat with no way on,
+    controller lies in irons for the rest of the run. Ours (with irons_memory_s = 600, off
+    by default) finds the boat with no way on,
     takes its compass as the wind's estimate, holds the sheet at 5 deg (the sail draws,
     and its torque bears the bow away) and sails away from where it lay (at 1547, 327).
     (On heading 60 with the search's tightest sheets, 15 to 20 deg, the sail's torque
@@ -103,6 +104,7 @@ def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
         horizon=900.0,
         n=2,
         start_heading=20.0,
+        controller="" if preset == "paper" else "irons_memory_s = 600.0",  # off by default
     )
     late = tr[tr["t_s"] > 400]
     if preset == "paper":
@@ -117,8 +119,9 @@ def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
 def test_a_close_hauled_sweep_stops_before_the_sheets_that_stop_the_boat(preset, tmp_path):
     """Wind from 0, heading 50 (close-hauled; under way from the start): the sweep goes
     from 15 to 60 deg of sheet, and at 50 and more the sail is slack this near the wind,
-    so the paper's whole sweep brings the boat to a stop; ours ends the sweep at the
-    first trial at half the best speed and climbs from the best, keeping way on."""
+    so the paper's whole sweep brings the boat to a stop; ours (with sweep_stop = 0.5, off
+    by default) ends the sweep at the first trial at half the best speed and climbs from
+    the best, keeping way on."""
     rows, tr = _run(
         tmp_path,
         preset,
@@ -129,6 +132,7 @@ def test_a_close_hauled_sweep_stops_before_the_sheets_that_stop_the_boat(preset,
         horizon=240.0,
         n=2,
         start_heading=50.0,
+        controller="" if preset == "paper" else "sweep_stop = 0.5",  # off by default
     )
     sweep = tr[(tr["t_s"] > 20.0) & (tr["t_s"] < 200.0)]
     if preset == "paper":

@@ -190,12 +190,11 @@ def test_ten_minute_float32_trajectory_stays_near_the_float64_one():
     rollout (itself equal to the reference above) with the same noise.
 
     Measured on this trajectory: the discrete trace (site, heading index, sail phase,
-    restarts) is the same for the first 462 ticks (46 s), with the position within
-    1.1e-4 m; there the sweep ends early (its third trial much slower than the best) and
-    the float32 trial timer, 150 sums of dt, reaches the trial's end one tick apart from
-    the float64 one; from then on the two are different sample paths of the same
-    scenario. (Before the sweep could end early the first difference was at tick 2889,
-    within 5.8 m.) Asserted: at least 400 equal ticks, within 1 m. So a float32 campaign is
+    restarts) is the same for the first 2889 ticks (289 s), with the position within
+    5.8 m (1e-5 m at first, growing through the heading dynamics of a boat turning with
+    almost no way on); then a decision of the controller goes the other way and the two
+    are different sample paths of the same scenario. Asserted: at least 1000 equal
+    ticks, within 10 m. So a float32 campaign is
     reproducible with itself (same table on any chunking or device), not pathwise equal
     to a float64 one; its statistics are what the float64 tests vouch for."""
     dt, n_steps = 0.1, 6000
@@ -221,4 +220,4 @@ def test_ten_minute_float32_trajectory_stays_near_the_float64_one():
     print(f"first discrete difference at tick {first}; gap before it {gap[:first].max():.2e} m")
     # until the sail search takes another branch the float32 run follows the float64 one
     # to rounding; after it, the runs are different (equally valid) sample paths
-    assert first >= 400 and gap[:first].max() < 1.0
+    assert first >= 1000 and gap[:first].max() < 10.0

@@ -76,7 +76,8 @@ def controller_keys(over: dict) -> dict:
     for key, (param, _, _) in CONTROLLER_KEYS.items():
         if param in over:
             v = over[param]
-            out[key] = float(rad_to_deg(v)) if key.endswith("_deg") else float(v)
+            # rounded: degrees back from radians would read 29.999999999999996
+            out[key] = round(float(rad_to_deg(v)) if key.endswith("_deg") else float(v), 9)
     return out
 
 

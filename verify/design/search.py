@@ -39,6 +39,8 @@ CONTROLLER_TRIES = (
     {"sheet_min": math.radians(25.0)},
     {"sheet_min": math.radians(30.0)},
     {"sheet_min": math.radians(20.0)},
+    {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
+    {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
     {"check_grace": 60.0},
     {"check_grace": 90.0},
     {"check_window": 20.0},
