@@ -51,11 +51,18 @@ void sv_run(int n, const float *gx, const float *gy, const int *gok, const float
 
 # Controller settings the equality is proven for: the defaults, and one with every
 # getting-out-of-trouble mechanism busy (no hysteresis, so sites change often; a stall
-# threshold that the traces' slow boats trip; an early unpinning; the integral rudder).
+# threshold that the traces' slow boats trip, which also feeds the wind's estimate; an
+# early unpinning; the integral rudder; the sweep's early end).
 SETTINGS = {
     "defaults": {},
     "active": dict(
-        site_margin=0.0, stall_speed=3.0, unpin_after=10.0, sail_keep=0.6, rudder_ki=0.4
+        site_margin=0.0,
+        stall_speed=3.0,
+        unpin_after=10.0,
+        sail_keep=0.6,
+        rudder_ki=0.4,
+        sweep_stop=0.5,
+        irons_memory=600.0,
     ),
 }
 
