@@ -321,27 +321,27 @@ def rudder_law(e, cp: ControllerParams, integral=0.0):
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
 
 
-def turn_error(e, compass, upwind, upwind_age, cp: ControllerParams):
+def turn_error(e, compass, upwind, known, cp: ControllerParams):
     """The heading error to steer by (rad): ``e`` itself, or, while the estimate of the
-    wind's direction ``upwind`` (rad) is younger than ``irons_memory`` (s), the long way
-    round (``e`` -+ 2 pi, so the rudder locks the other way) when the short way of a turn
-    of more than ``sail_on_course`` would pass through it."""
+    wind's direction ``upwind`` (rad) is ``known`` (younger than ``irons_memory``), the
+    long way round (``e`` -+ 2 pi, so the rudder locks the other way) when the short way
+    of a turn of more than ``sail_on_course`` would pass through it."""
     d = wrap_pi(upwind - compass)
     crosses = (d * e >= 0.0) & (jnp.abs(d) <= jnp.abs(e)) & (jnp.abs(e) > cp.sail_on_course)
-    away = crosses & (upwind_age < cp.irons_memory)
+    away = crosses & known
     return jnp.where(away, jnp.where(e >= 0.0, e - 2.0 * jnp.pi, e + 2.0 * jnp.pi), e)
 
 
-def skip_upwind(headings, count, first, upwind, upwind_age, cp: ControllerParams):
+def skip_upwind(headings, count, first, upwind, known, cp: ControllerParams):
     """The heading to take at a heading change (index into the site's ``headings``, rad):
     the first one from ``first`` on, in the list's (cyclic) order, that is more than
     ``irons_skip`` away from the estimate of the wind's direction ``upwind`` (rad) while
-    the estimate is younger than ``irons_memory`` (s); ``first`` when none is, or with
-    no estimate."""
+    the estimate is ``known`` (younger than ``irons_memory``); ``first`` when none is,
+    or with no estimate."""
     j = jnp.arange(headings.shape[-1])
     order = (first + j) % count
     near = jnp.abs(wrap_pi(headings[order] - upwind)) < cp.irons_skip
-    ok = (j < count) & ~(near & (upwind_age < cp.irons_memory))
+    ok = (j < count) & ~(near & known)
     return jnp.where(ok.any(), order[jnp.argmax(ok)], first)
 
 
@@ -501,6 +501,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     no_way = window_due & slow & r.compass_ok
     upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
     upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
+    known = upwind_age < cp.irons_memory
     abeam = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > 0.5 * jnp.pi)
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~abeam
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
@@ -511,7 +512,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     restart = site_changed | switched
     heading_idx = jnp.where(
         restart,
-        skip_upwind(lookup.headings[at], count, heading_idx, upwind, upwind_age, cp),
+        skip_upwind(lookup.headings[at], count, heading_idx, upwind, known, cp),
         heading_idx,
     ).astype(jnp.int32)
     check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))
@@ -538,7 +539,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     # 5. Rudder: PI on the heading error (the long way round, away from irons); the
     # integral restarts with the heading.
     steering = r.compass_ok & (site >= 0)
-    turn = turn_error(error, r.compass, upwind, upwind_age, cp)
+    turn = turn_error(error, r.compass, upwind, known, cp)
     integral = jnp.where(restart, 0.0, cs.rudder_i)
     integral = integrate_error(integral, turn, cp, dt, steering).astype(cs.rudder_i.dtype)
     rudder = jnp.where(steering, rudder_law(turn, cp, integral), cs.rudder).astype(cs.rudder.dtype)

@@ -153,11 +153,6 @@ def held_sheet(c, cp):
     return c["best_sheet"]
 
 
-def no_way_age(c, no_way, dt):
-    """The wind estimate's age after this tick (s)."""
-    return 0.0 if no_way else c["upwind_age"] + dt
-
-
 def _fit_start():
     """Least-squares sums holding just the mark: one fix at t = 0 with progress 0."""
     return {"fit_n": 1.0, "fit_t": 0.0, "fit_tt": 0.0, "fit_p": 0.0, "fit_tp": 0.0}
@@ -261,7 +256,8 @@ def controller_step(c, r, table, cp, dt):
     elif switched:
         c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
     restart = site_changed or switched
-    if restart and no_way_age(c, no_way, dt) < cp["irons_memory"]:
+    c["upwind_age"] = 0.0 if no_way else c["upwind_age"] + dt
+    if restart and c["upwind_age"] < cp["irons_memory"]:
         # skip headings near the wind's estimate, in the list's order, unless all are
         hs, first = headings[site], c["heading_idx"]
         for j in range(len(hs)):
@@ -277,7 +273,6 @@ def controller_step(c, r, table, cp, dt):
         c["check_x"], c["check_y"] = gx, gy
     if restart or window_due:
         c["stall_t"], c["stall_x"], c["stall_y"] = 0.0, gx, gy
-    c["upwind_age"] = no_way_age(c, no_way, dt)
     abeam = r["compass_ok"] and abs(_wrap(r["compass"] - c["upwind"])) > 0.5 * math.pi
     c["bearing_away"] = (
         (no_way or c["bearing_away"])
