@@ -385,21 +385,136 @@ def controller_step(c, r, table, cp, dt):
     return c, out
 
 
+# --- the wind vane and the line follower (Jaulin and Le Bars) -------------------------
+
+
+def sense_vane(st, psi, p, dt, n):
+    """The vane: outage chain, then the reading (frozen from ``stuck_at`` on)."""
+    ok = _chain(st["ok"], n["vane_u"], p["dropout_rate"], p["outage_mean"], dt)
+    t = st["t"] + dt
+    if t >= p["stuck_at"]:
+        value = st["last"]
+    else:
+        value = _wrap(psi + p["bias"] + p["sigma"] * n["vane_n"])
+    return {"vane": value, "vane_ok": ok}, {"ok": ok, "last": value, "t": t}
+
+
+def line_init():
+    return {
+        "site": -1,
+        "leg": 0,
+        "q": 1.0,
+        "x": 0.0,
+        "y": 0.0,
+        "fixed": False,
+        "wind": 0.0,
+        "rudder": 0.0,
+        "beating": False,
+    }
+
+
+def _sign(v):
+    return (v > 0.0) - (v < 0.0)
+
+
+def line_step(c, r, vane, route, lp):
+    """One tick of the line follower; route = {"waypoints": [(x, y)...], "points": [...]}."""
+    c = dict(c)
+    if r["gps_ok"]:
+        c["x"], c["y"], c["fixed"] = r["gps_x"], r["gps_y"], True
+    if vane["vane_ok"]:
+        c["wind"] = vane["vane"]
+    m, psi, wps = (c["x"], c["y"]), c["wind"], route["waypoints"]
+    aided = lp["tack_aid"] > 0.5
+    leg = c["leg"]
+    a, b = wps[leg], wps[leg + 1]
+    past = (b[0] - a[0]) * (m[0] - b[0]) + (b[1] - a[1]) * (m[1] - b[1]) > 0.0
+    if c["fixed"] and past and leg < len(wps) - 2:
+        leg += 1
+        a, b = wps[leg], wps[leg + 1]
+    norm = math.hypot(b[0] - a[0], b[1] - a[1])
+    u = ((b[0] - a[0]) / norm, (b[1] - a[1]) / norm)
+    e = u[0] * (m[1] - a[1]) - u[1] * (m[0] - a[0])
+    phi = math.atan2(u[1], u[0])
+    nominal = phi - 2.0 * lp["gamma_inf"] / math.pi * math.atan(e / lp["corridor"])
+    cz = math.cos(lp["close_hauled"])
+    beat = math.cos(psi - nominal) + cz < 0.0 or (
+        abs(e) < lp["corridor"] and math.cos(psi - phi) + cz < 0.0
+    )
+    q_old = c["q"]
+    if c["fixed"] and abs(e) > lp["corridor"] / 2.0:
+        c["q"] = float(_sign(e))
+    elif aided and beat and not c["beating"] and r["compass_ok"]:
+        # the tack the boat is on: is its bow clockwise of the wind's eye?
+        c["q"] = 1.0 if _wrap(r["compass"] - psi - math.pi) < 0.0 else -1.0
+    if beat:
+        theta_bar = _wrap(math.pi + psi - c["q"] * lp["close_hauled"])
+    else:
+        theta_bar = _wrap(nominal)
+    tacking = False
+    if r["compass_ok"]:
+        d = r["compass"] - theta_bar
+        if math.cos(d) >= 0.0:
+            c["rudder"] = lp["rudder_max"] * math.sin(d)
+        else:
+            c["rudder"] = lp["rudder_max"] * _sign(math.sin(d))
+        turn, eye = _wrap(-d), _wrap(psi + math.pi - r["compass"])
+        if aided and eye * turn > 0.0 and abs(eye) < abs(turn):  # through the wind
+            if abs(turn) <= lp["tack_turn_max"]:
+                tacking = True
+            else:
+                c["rudder"] = lp["rudder_max"] * _sign(turn)
+    if not c["fixed"]:
+        c["rudder"] = 0.0
+    trim = r["compass"] if lp["trim_to_heading"] > 0.5 and r["compass_ok"] else theta_bar
+    k = math.log(math.pi / (2.0 * lp["sail_beta"])) / math.log(2.0)
+    sheet = min(math.pi / 2.0 * ((math.cos(psi - trim) + 1.0) / 2.0) ** k, lp["sheet_max"])
+    if tacking:
+        sheet = lp["sheet_max"]
+    site = c["site"]
+    if c["fixed"]:
+        pts = route["points"]
+        site = min(range(len(pts)), key=lambda i: (pts[i][0] - m[0]) ** 2 + (pts[i][1] - m[1]) ** 2)
+    out = {
+        "rudder": c["rudder"],
+        "sheet": sheet,
+        "site": site,
+        "heading_idx": leg,
+        "phase": WAIT,
+        "target": theta_bar,
+        "site_changed": site != c["site"] and c["site"] >= 0,
+        "heading_switched": c["q"] != q_old,
+        "sweep_started": False,
+    }
+    c["site"], c["leg"], c["beating"] = site, leg, beat
+    return c, out
+
+
 # --- the full step ----------------------------------------------------------------------
 
 
 def step(state, noise, params, dt):
     """state = {"boat", "wind", "sensors", "ctrl"}; params = {"boat", "wind", "sensors",
     "controller", "table"}; noise = {"gps_nx", "gps_ny", "gps_u", "compass_n", "compass_u",
-    "wave", "wind_shift", "wind_gust"}. Returns (new state, info)."""
+    "wave", "wind_shift", "wind_gust"}. Returns (new state, info). For the line follower,
+    params also has "vane" and "route" (in place of "table"), state "vane", and noise
+    "vane_n", "vane_u"."""
     wp = params["wind"]
     wind = wind_step(state["wind"], wp, dt, noise["wind_shift"], noise["wind_gust"])
     a = max(wp["a0"] + wind["gust"], 0.0)
     psi = wp["psi0"] + wind["shift"]
     readings, sensors = sense(state["sensors"], state["boat"], params["sensors"], dt, noise)
-    ctrl, out = controller_step(state["ctrl"], readings, params["table"], params["controller"], dt)
+    new = {}
+    if params.get("vane") is not None:  # the line follower, with its vane
+        seen, new["vane"] = sense_vane(state["vane"], psi, params["vane"], dt, noise)
+        ctrl, out = line_step(state["ctrl"], readings, seen, params["route"], params["controller"])
+        readings = {**readings, **seen}
+    else:
+        ctrl, out = controller_step(
+            state["ctrl"], readings, params["table"], params["controller"], dt
+        )
     boat = boat_step(
         state["boat"], out["rudder"], out["sheet"], a, psi, noise["wave"], params["boat"], dt
     )
-    new = {"boat": boat, "wind": wind, "sensors": sensors, "ctrl": ctrl}
+    new.update({"boat": boat, "wind": wind, "sensors": sensors, "ctrl": ctrl})
     return new, {"readings": readings, "control": out, "a": a, "psi": psi}

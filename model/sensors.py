@@ -88,3 +88,54 @@ def sense(st: SensorState, boat: BoatState, p: SensorParams, dt, n: SensorNoise)
         compass_ok=compass_ok,
     )
     return readings, SensorState(gps_ok=gps_ok, compass_ok=compass_ok)
+
+
+# --- the wind vane (read by the line-following controller only) -------------------------
+
+
+class VaneParams(NamedTuple):
+    """Wind vane quality. Defaults are a perfect vane that never fails.
+
+    The vane reads the direction the wind blows toward (psi, rad), as the line-following
+    controller of Jaulin and Le Bars uses it. Besides noise, bias and outages (the same
+    Markov chain as GPS and compass), a vane can stick: from ``stuck_at`` (s into the
+    run) on, the reading freezes at its last value, and it still says it is good (a stuck
+    vane looks healthy to the controller; an outage does not)."""
+
+    sigma: float = 0.0  # std of vane noise (rad)
+    bias: float = 0.0  # constant vane bias (rad)
+    dropout_rate: float = 0.0  # vane outages per second (1/s)
+    outage_mean: float = 10.0  # mean vane outage duration (s), > 0
+    stuck_at: float = float("inf")  # time the vane sticks (s); inf: never
+
+
+class VaneState(NamedTuple):
+    ok: jnp.ndarray  # bool: up (the outage chain)
+    last: jnp.ndarray  # the last reading (rad), where a stuck vane stays
+    t: jnp.ndarray  # time since the start (s)
+
+
+class VaneReading(NamedTuple):
+    vane: jnp.ndarray  # psi read by the vane (rad, toward, wrapped to [-pi, pi))
+    vane_ok: jnp.ndarray  # bool: a vane reading this tick
+
+
+class VaneNoise(NamedTuple):
+    n: jnp.ndarray  # standard normal
+    u: jnp.ndarray  # uniform [0, 1): outage chain
+
+
+def vane_init(like) -> VaneState:
+    """Up, reading 0, at time 0. ``like`` gives the shape and dtype."""
+    zero = jnp.zeros_like(like)
+    return VaneState(ok=jnp.ones(jnp.shape(like), dtype=bool), last=zero, t=zero)
+
+
+def sense_vane(st: VaneState, psi, p: VaneParams, dt, n: VaneNoise):
+    """Update the outage chain, then read the vane (psi: the wind's toward-angle, rad).
+    Returns ``(VaneReading, VaneState)``."""
+    ok = _markov(st.ok, n.u, p.dropout_rate, p.outage_mean, dt)
+    t = st.t + dt
+    fresh = wrap_pi(psi + p.bias + p.sigma * n.n)
+    value = jnp.where(t >= p.stuck_at, st.last, fresh)
+    return VaneReading(vane=value, vane_ok=ok), VaneState(ok=ok, last=value, t=t)

@@ -346,3 +346,33 @@ def wind_rose(runs):
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.14), ncol=5, frameon=False)
     ax.set_title("Audit wind sweep: outcome by wind FROM direction (rings: wind speed)", pad=20)
     return fig
+
+
+def compare_rose(rates, labels, width_deg: float):
+    """Two success roses on one polar plot: for each of A and B a dict {sector start
+    bearing (wind from, deg): arrival rate}, drawn as closed outlines (north up,
+    clockwise), so that the sectors where one controller beats the other stand out."""
+    fig = plt.figure(figsize=(7.0, 7.0))
+    ax = fig.add_subplot(projection="polar")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)
+    for r, label, colour in zip(rates, labels, ("tab:blue", "tab:orange"), strict=True):
+        starts = np.array(sorted(r))
+        centres = np.deg2rad(starts)  # sectors are centred on their start bearing
+        values = np.array([r[s] for s in starts])
+        ax.plot(
+            np.r_[centres, centres[:1]],
+            np.r_[values, values[:1]],
+            "-o",
+            color=colour,
+            lw=2,
+            ms=4,
+            label=label,
+        )
+        ax.fill(np.r_[centres, centres[:1]], np.r_[values, values[:1]], color=colour, alpha=0.12)
+    ax.set_ylim(0, 1)
+    ax.set_yticks([0.25, 0.5, 0.75, 1.0], ["25 %", "50 %", "75 %", "100 %"])
+    ax.set_title(f"arrival by wind direction (from; sectors of {width_deg:g} deg)", pad=18)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), fontsize=8, frameon=False)
+    fig.tight_layout()
+    return fig

@@ -62,7 +62,7 @@ def test_sampling_uniform_choice_disc_units_and_overrides(tmp_path):
     ang = (np.arctan2(dy, dx) + np.pi) / (2 * np.pi)
     assert stats.kstest(ang, "uniform").pvalue > 1e-3
     # degrees become radians where the model wants them; overrides reach the parameters
-    boat, wind, sensors, ctrl, start = scenario_params(campaign, cols)
+    boat, wind, sensors, ctrl, start, _ = scenario_params(campaign, cols)
     assert np.allclose(sensors.compass_sigma, cols["compass_sigma_deg"] * math.pi / 180.0)
     assert np.allclose(wind.shift_sigma, cols["wind_shift_sigma_deg"] * math.pi / 180.0)
     assert np.array_equal(ctrl.rudder_gain, cols["ctrl_rudder_gain"])
@@ -72,7 +72,7 @@ def test_sampling_uniform_choice_disc_units_and_overrides(tmp_path):
 def test_a_wind_from_270_pushes_the_boat_east(tmp_path):
     c = tiny_campaign(tmp_path, [("from_deg = [0.0, 360.0]", "from_deg = 270.0")])
     campaign = load_campaign(c, scenarios=4)
-    _, wind, _, _, _ = scenario_params(campaign, sample_columns(campaign, np.arange(4)))
+    _, wind, _, _, _, _ = scenario_params(campaign, sample_columns(campaign, np.arange(4)))
     boat = campaign.mission.boat
     b = BoatState(*(jnp.zeros(()) for _ in range(5)))
     for _ in range(50):  # sheet 0 and no speed: only the drift term acts

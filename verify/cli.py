@@ -324,6 +324,42 @@ def gate_command(
     return 0 if result["pass"] else 1
 
 
+@cli.command("compare")
+@click.argument("dir_a", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("dir_b", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for compare.json, summary.md and rose.png (default: DIR_B/compare).",
+)
+@click.option(
+    "--unpaired",
+    is_flag=True,
+    help="Folders of different campaigns or seeds: a two-sample test instead of pairs.",
+)
+@click.option(
+    "--sector-deg",
+    type=click.FloatRange(1.0, 180.0),
+    default=45.0,
+    show_default=True,
+    help="Width of the wind sectors.",
+)
+def compare_command(dir_a: Path, dir_b: Path, out: Path | None, unpaired: bool, sector_deg):
+    """Compare two results folders of the same campaign and seed, scenario by scenario.
+
+    Arrival and collision: McNemar's exact test on the pairs where only one of the two
+    succeeds, the difference of rates with its interval, by wind sector and by vane
+    fault. Writes compare.json, summary.md (for CI) and rose.png.
+    """
+    from verify.analysis.compare import compare, markdown
+
+    out = out if out is not None else dir_b / "compare"
+    result = compare(dir_a, dir_b, out, unpaired=unpaired, sector_deg=sector_deg)
+    click.echo(markdown(result), nl=False)
+    click.echo(f"wrote {out}/compare.json, summary.md, rose.png")
+    return 0
+
+
 @cli.command("export-c")
 @MISSION_ARG
 @click.option(

@@ -304,6 +304,13 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, d
         "start_heading_deg": h,
         "start_x_m": full(m.start[0]),
         "start_y_m": full(m.start[1]),
+        # a perfect vane (read by the line follower only)
+        "vane_sigma_deg": zero,
+        "vane_bias_deg": zero,
+        "vane_dropout_rate_hz": zero,
+        "vane_outage_mean_s": full(10.0),
+        "vane_stuck_rate_per_h": zero,
+        "vane_stuck_at_s": full(np.inf),
     }
     campaign = Campaign("audit", m.path, m, n, 0, horizon_s, dt, n, 10.0, {}, m.sha256)
     lanes = E.lanes(n)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ from verify.missions.tomlread import Table, load_toml
 HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
 
 # Named random streams of a scenario (fold_in indices under the scenario's key).
-STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5}
+STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5, "vane": 6}
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,16 @@ QUANTITIES = {
     ("start", "offset_m"): ("start_offset_m", dict(min=0.0)),
     ("start", "heading_deg"): ("start_heading_deg", {}),
 }
+# The wind vane (read by the line follower only; sampled after the controller keys, so
+# that adding it left every earlier draw unchanged). The time the vane sticks is drawn
+# from the "vane" stream: an exponential time with the sampled rate (inf: never).
+VANE_QUANTITIES = {
+    ("vane", "sigma_deg"): ("vane_sigma_deg", dict(min=0.0)),
+    ("vane", "bias_deg"): ("vane_bias_deg", dict(min=-180.0, max=180.0)),
+    ("vane", "dropout_rate_hz"): ("vane_dropout_rate_hz", dict(min=0.0)),
+    ("vane", "outage_mean_s"): ("vane_outage_mean_s", dict(min=0.0, min_open=True)),
+    ("vane", "stuck_rate_per_h"): ("vane_stuck_rate_per_h", dict(min=0.0)),
+}
 DEFAULTS = {
     "wind_from_deg": Dist("uniform", (0.0, 360.0)),
     "wind_speed_mps": Dist("fixed", (0.3,)),
@@ -78,6 +88,11 @@ DEFAULTS = {
     "compass_bias_deg": Dist("fixed", (0.0,)),
     "compass_dropout_rate_hz": Dist("fixed", (0.0,)),
     "compass_outage_mean_s": Dist("fixed", (10.0,)),
+    "vane_sigma_deg": Dist("fixed", (0.0,)),
+    "vane_bias_deg": Dist("fixed", (0.0,)),
+    "vane_dropout_rate_hz": Dist("fixed", (0.0,)),
+    "vane_outage_mean_s": Dist("fixed", (10.0,)),
+    "vane_stuck_rate_per_h": Dist("fixed", (0.0,)),
 }
 
 
@@ -133,8 +148,18 @@ class Campaign:
             "distributions": {k: d.describe() for k, d in self.dists.items()},
             "report": dict(self.report or {}),
             "gate": dict(self.gate or {}),
+            "controller": self.controller_settings(),
             "sha256": self.sha256,
         }
+
+    def controller_settings(self) -> dict:
+        """The controller flown, for the manifest: its kind and the line follower's
+        settings (model units) when it is the one."""
+        m = self.mission
+        if m.kind != "line_following":
+            return {"kind": m.kind}
+        wp = m.waypoints if isinstance(m.waypoints, str) else [list(p) for p in m.waypoints]
+        return {"kind": m.kind, "line_following": m.line._asdict(), "waypoints": wp}
 
 
 def _dist(t: Table, key: str, bounds: dict) -> Dist | None:
@@ -197,7 +222,7 @@ def load_campaign(
     dists["start_offset_m"] = Dist("fixed", (mission.start_jitter_m,))
     dists["start_heading_deg"] = Dist("fixed", (_default_start_heading(mission),))
     tables = {}
-    for (table, key), (column, bounds) in QUANTITIES.items():
+    for (table, key), (column, bounds) in (QUANTITIES | VANE_QUANTITIES).items():
         t = tables.setdefault(table, doc.table(table))
         d = _dist(t, key, bounds)
         if d is not None:
@@ -221,6 +246,7 @@ def load_campaign(
     }
     gate_t.done()
     ctrl = doc.table("controller")
+    mission = _flown(mission, ctrl, doc.table("line_following"))
     for key, (_, _, bounds) in CONTROLLER_KEYS.items():
         d = _dist(ctrl, key, bounds if bounds is not None else dict(min=2))
         if d is not None:
@@ -264,6 +290,24 @@ def load_campaign(
         report,
         gate,
         horizon_factor,
+    )
+
+
+def _flown(mission: Mission, ctrl: Table, lf: Table) -> Mission:
+    """The mission as this campaign flies it: ``[controller] kind`` and the numbers of
+    ``[line_following]`` override the mission's (its waypoints stay the mission's)."""
+    from verify.missions.mission import KINDS, line_settings
+
+    kind = ctrl.string("kind", default=mission.kind, choices=KINDS)
+    line, waypoints, clearance = line_settings(lf, mission.line)
+    if lf.has("waypoints"):
+        raise lf.error("waypoints", "set in the mission's [line_following], not the campaign")
+    lf.done()
+    return replace(
+        mission,
+        kind=kind,
+        line=line,
+        route_clearance_m=mission.route_clearance_m if clearance is None else clearance,
     )
 
 
@@ -318,6 +362,7 @@ def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
     keys = stream(scenario_keys(campaign.seed, ids), "params")
     out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
     order = [col for col, _ in QUANTITIES.values()] + [f"ctrl_{k}" for k in CONTROLLER_KEYS]
+    order += [col for col, _ in VANE_QUANTITIES.values()]
     for q, column in enumerate(order):
         if column not in campaign.dists:
             continue
@@ -336,6 +381,11 @@ def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
             idx = np.minimum((u * len(d.values)).astype(int), len(d.values) - 1)
             v = np.asarray(d.values)[idx]
         out[column] = v
+    vk = stream(scenario_keys(campaign.seed, ids), "vane")
+    e = -np.log1p(-np.asarray(jax.vmap(lambda k: jax.random.uniform(k))(vk), np.float64))
+    rate = out["vane_stuck_rate_per_h"] / 3600.0
+    with np.errstate(divide="ignore"):
+        out["vane_stuck_at_s"] = np.where(rate > 0.0, e / np.where(rate > 0, rate, 1.0), np.inf)
     # The start: uniform in a disc of radius start_offset_m around the mission's start.
     sk = stream(scenario_keys(campaign.seed, ids), "start")
     uv = np.asarray(
@@ -350,8 +400,9 @@ def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
 
 
 def scenario_params(campaign: Campaign, cols: dict[str, np.ndarray]):
-    """Model pytrees for a batch: (SimParams without lookup, initial BoatState), numpy [n]."""
-    from model.boat import BoatState
+    """Model pytrees for a batch, numpy [n]: ``(boat, wind, sensors, controller, start,
+    vane)``; the controller's parameters are `LineParams` for the line follower (then
+    ``vane`` its `VaneParams`), else `ControllerParams` (and ``vane`` None)."""
     from model.controller import ControllerParams
     from model.environment import WindParams
     from model.sensors import SensorParams
@@ -378,6 +429,19 @@ def scenario_params(campaign: Campaign, cols: dict[str, np.ndarray]):
         compass_dropout_rate=cols["compass_dropout_rate_hz"],
         compass_outage_mean=cols["compass_outage_mean_s"],
     )
+    start = _start(cols)
+    if m.kind == "line_following":
+        from model.sensors import VaneParams
+
+        line = type(m.line)(*(full(v) for v in m.line))
+        vane = VaneParams(
+            sigma=deg_to_rad(cols["vane_sigma_deg"]),
+            bias=deg_to_rad(cols["vane_bias_deg"]),
+            dropout_rate=cols["vane_dropout_rate_hz"],
+            outage_mean=cols["vane_outage_mean_s"],
+            stuck_at=cols["vane_stuck_at_s"],
+        )
+        return boat, wind, sensors, line, start, vane
     values = {}
     for key, (param, conv, _) in CONTROLLER_KEYS.items():
         col = f"ctrl_{key}"
@@ -387,13 +451,13 @@ def scenario_params(campaign: Campaign, cols: dict[str, np.ndarray]):
         else:
             v = np.full(n, base)
         values[param] = v.astype(np.int32) if param == "sweep_n" else v.astype(np.float64)
-    controller = ControllerParams(**values)
-    zero = np.zeros(n)
-    start = BoatState(
-        x=cols["start_x_m"],
-        y=cols["start_y_m"],
-        theta=bearing_to_math(cols["start_heading_deg"]),
-        v=zero,
-        omega=zero,
-    )
-    return boat, wind, sensors, controller, start
+    return boat, wind, sensors, ControllerParams(**values), start, None
+
+
+def _start(cols):
+    """The boats at rest where and as the scenarios put them."""
+    from model.boat import BoatState
+
+    zero = np.zeros(len(cols["start_x_m"]))
+    theta = bearing_to_math(cols["start_heading_deg"])
+    return BoatState(x=cols["start_x_m"], y=cols["start_y_m"], theta=theta, v=zero, omega=zero)

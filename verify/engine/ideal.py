@@ -50,14 +50,15 @@ class WaterGraph(NamedTuple):
         return np.column_stack([self.x0 + self.res * i, self.y0 + self.res * j])
 
 
-def water_graph(cm, node_cost=None) -> WaterGraph:
+def water_graph(cm, node_cost=None, clearance_m=None) -> WaterGraph:
     """The graph of `WaterGraph`; ``node_cost`` ([ny, nx], >= 1) weighs each edge by the
-    mean cost of its two nodes (e.g. to keep a route off the shore)."""
+    mean cost of its two nodes (e.g. to keep a route off the shore); ``clearance_m`` keeps
+    only the nodes this far from land (default: the hull margin)."""
     m = cm.mission
     land, area = np.asarray(cm.land_sdf.values), np.asarray(cm.area_sdf.values)
     res, x0, y0 = float(cm.land_sdf.res), float(cm.land_sdf.x0), float(cm.land_sdf.y0)
     ny, nx = land.shape
-    ok = (land > m.hull_margin_m) & (area > 0.0)
+    ok = (land > max(m.hull_margin_m, clearance_m or 0.0)) & (area > 0.0)
     cost = np.ones((ny, nx)) if node_cost is None else np.asarray(node_cost, float)
     ids = np.arange(ny * nx).reshape(ny, nx)
     rows, cols, w = [], [], []
@@ -75,11 +76,12 @@ def water_graph(cm, node_cost=None) -> WaterGraph:
     return WaterGraph(graph, ok, x0, y0, res)
 
 
-def water_route(cm) -> np.ndarray | None:
+def water_route(cm, clearance_m=None) -> np.ndarray | None:
     """[k, 2] points (m) of the shortest water route from the start to the target, or
-    None when no route keeps clear of land inside the area."""
+    None when no route keeps clear of land inside the area (by the hull margin, or by
+    ``clearance_m``; its ends join the nearest nodes that clear)."""
     m = cm.mission
-    g = water_graph(cm)
+    g = water_graph(cm, clearance_m=clearance_m)
     start, target = g.node(m.start), g.node(m.target)
     dist, pred = dijkstra(g.graph, directed=False, indices=start, return_predecessors=True)
     if not np.isfinite(dist[target]):
@@ -92,6 +94,21 @@ def water_route(cm) -> np.ndarray | None:
     pts = np.vstack([m.start, g.xy(path[::-1]), m.target])
     # fewer, longer legs: simplifying a shortest path only shortens it (still a bound)
     return np.asarray(shapely.LineString(pts).simplify(g.res).coords)
+
+
+def clear_route(cm, clearance_m: float) -> np.ndarray | None:
+    """Waypoints (m) for a line follower: the shortest route whose nodes keep
+    ``clearance_m`` from land, simplified to within half of that (so that its legs keep
+    at least half of it), from the start to the target. Where no route keeps that much,
+    half as much is tried, down to the hull margin; None when even that has none."""
+    c = float(clearance_m)
+    while True:
+        route = water_route(cm, c)
+        if route is not None:
+            return np.asarray(shapely.LineString(route).simplify(0.5 * c).coords)
+        if c <= cm.mission.hull_margin_m:
+            return None
+        c = max(0.5 * c, cm.mission.hull_margin_m)
 
 
 class Polar:

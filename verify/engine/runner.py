@@ -485,11 +485,25 @@ def _trace_frame(sim, k: int, first_step: int, campaign, params):
     from model.angles import math_to_bearing, psi_to_wind_from, rad_to_deg
     from model.controller import sheet_command
     from model.environment import wind_now
+    from model.line_following import LineState
 
     b, c = sim.boat, sim.ctrl
     one = lambda tree: type(tree)(*(np.asarray(v)[0] for v in tree))  # noqa: E731
     cp, wp = one(params.controller), one(params.wind)
     a, psi = wind_now(sim.wind, wp)
+    if isinstance(c, LineState):  # the line follower: its leg, its tack, no sail search
+        kind = {
+            "leg": c.leg[:k],
+            "tack": c.q[:k],
+            "vane_ok": sim.vane.ok[:k],
+            "vane_deg": psi_to_wind_from(np.asarray(c.wind)[:k]),
+        }
+    else:
+        kind = {
+            "heading_idx": c.heading_idx[:k],
+            "phase": c.phase[:k],
+            "sheet_deg": rad_to_deg(np.asarray(sheet_command(c, cp))[:k]),
+        }
     return pd.DataFrame(
         {
             "t_s": (first_step + 1 + np.arange(k)) * campaign.dt_s,
@@ -499,9 +513,7 @@ def _trace_frame(sim, k: int, first_step: int, campaign, params):
             "speed_mps": b.v[:k],
             "yaw_rate_dps": rad_to_deg(b.omega[:k]),
             "site": c.site[:k],
-            "heading_idx": c.heading_idx[:k],
-            "phase": c.phase[:k],
-            "sheet_deg": rad_to_deg(np.asarray(sheet_command(c, cp))[:k]),
+            **kind,
             "rudder_deg": rad_to_deg(c.rudder[:k]),
             "gps_ok": sim.sensors.gps_ok[:k],
             "compass_ok": sim.sensors.compass_ok[:k],

@@ -26,8 +26,9 @@ import numpy as np
 
 from model.angles import wrap_pi
 from model.controller import Lookup, make_lookup
-from model.sensors import SensorNoise
-from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step
+from model.line_following import Route
+from model.sensors import SensorNoise, VaneNoise
+from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step, uses_vane
 from verify.missions.raster import Raster, stack
 from verify.missions.shore import clearance as shore_clearance
 from verify.missions.shore import with_index
@@ -100,9 +101,10 @@ class TrackSample(NamedTuple):
 
 
 class Context(NamedTuple):
-    """Everything shared by the scenarios of a run: lookup table, checks, dt, horizon."""
+    """Everything shared by the scenarios of a run: the controller's table (the Voronoi
+    controller's `Lookup` or the line follower's `Route`), checks, dt, horizon."""
 
-    lookup: Lookup
+    lookup: Lookup | Route
     checks: Checks
     dt: jnp.ndarray
     horizon_steps: jnp.ndarray
@@ -117,8 +119,12 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     both = with_index(stack(cm.land_sdf, cm.area_sdf), cm.shore)
     sdf = Raster(jnp.asarray(both.values, dtype), as_f(both.x0), as_f(both.y0), as_f(both.res))
+    if m.kind == "line_following":
+        table = Route(as_f(cm.waypoints), as_f(cm.points))
+    else:
+        table = make_lookup(cm.points, cm.headings, cm.counts, dtype)
     return Context(
-        lookup=make_lookup(cm.points, cm.headings, cm.counts, dtype),
+        lookup=table,
         checks=Checks(
             sdf,
             jnp.asarray(cm.shore.table, dtype),
@@ -239,13 +245,14 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
     return Carry(jax.tree.map(keep, new, sim), jax.tree.map(keep, stepped, rec))
 
 
-def block_noise(keys, block, steps: int, dtype) -> StepNoise:
-    """Noise of one block for each scenario: [steps, n] leaves, from the named streams."""
+def block_noise(keys, block, steps: int, dtype, vane: bool = False) -> StepNoise:
+    """Noise of one block for each scenario: [steps, n] leaves, from the named streams
+    (the vane's only where a vane is simulated: the other streams are the same)."""
 
     def one(key):
         k = {
             name: jax.random.fold_in(jax.random.fold_in(key, idx), block)
-            for name, idx in (("wind", 2), ("waves", 3), ("gps", 4), ("compass", 5))
+            for name, idx in (("wind", 2), ("waves", 3), ("gps", 4), ("compass", 5), ("vane", 6))
         }
         w = jax.random.normal(k["wind"], (2, steps), dtype)
         wave = jax.random.normal(k["waves"], (steps,), dtype)
@@ -255,13 +262,20 @@ def block_noise(keys, block, steps: int, dtype) -> StepNoise:
         c_n, c_u = jax.random.split(k["compass"])
         cn = jax.random.normal(c_n, (steps,), dtype)
         cu = jax.random.uniform(c_u, (steps,), dtype)
-        return StepNoise(SensorNoise(gn[0], gn[1], gu, cn, cu), wave, w[0], w[1])
+        vn = None
+        if vane:
+            v_n, v_u = jax.random.split(k["vane"])
+            vn = VaneNoise(
+                jax.random.normal(v_n, (steps,), dtype), jax.random.uniform(v_u, (steps,), dtype)
+            )
+        return StepNoise(SensorNoise(gn[0], gn[1], gu, cn, cu), wave, w[0], w[1], vn)
 
     return jax.tree.map(lambda a: a.T, jax.vmap(one)(keys))
 
 
 def _block(carry, keys, params, ctx, block, steps: int, per_step: bool):
-    noise = block_noise(keys, block, steps, carry.sim.boat.x.dtype)
+    vane = uses_vane(params.controller)
+    noise = block_noise(keys, block, steps, carry.sim.boat.x.dtype, vane)
     run = jax.vmap(_scenario_step, in_axes=(0, 0, 0, None, None))
 
     def body(c, xs):
@@ -318,9 +332,9 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None)
     pad = n_lanes - len(ids)
     if cols is None:
         cols = sample_columns(campaign, ids)
-    boat, wind, sensors, controller, start = scenario_params(campaign, cols)
+    boat, wind, sensors, controller, start, vane = scenario_params(campaign, cols)
     padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a  # noqa: E731
-    params = SimParams(boat, wind, sensors, controller, lookup=None)
+    params = SimParams(boat, wind, sensors, controller, lookup=None, vane=vane)
     params = jax.tree.map(padded, params, is_leaf=lambda x: isinstance(x, np.ndarray))
     start = jax.tree.map(padded, start)
     keys = scenario_keys(campaign.seed, np.concatenate([ids, np.repeat(ids[-1:], pad)]))

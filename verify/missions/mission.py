@@ -12,6 +12,7 @@ clearance exact near the shore (`shore.py`).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -26,6 +27,7 @@ from shapely.geometry import MultiPoint, Point, Polygon, mapping
 from model.angles import bearing_to_math, deg_to_rad, rad_to_deg
 from model.boat import BoatParams
 from model.controller import ControllerParams
+from model.line_following import LineParams
 from verify.errors import InputError
 from verify.missions.geography import Projection, read_land
 from verify.missions.raster import Raster, build_raster
@@ -64,6 +66,20 @@ CONTROLLER_KEYS = {
     "irons_skip_deg": ("irons_skip", _deg, dict(min=0.0, max=180.0)),
 }
 PRESETS = ("sailverify", "paper")
+KINDS = ("voronoi", "line_following")
+# The line follower's settings ([line_following]): key -> (parameter, conversion, bounds).
+LINE_KEYS = {
+    "corridor_m": ("corridor", _same, dict(min=0.0, min_open=True)),
+    "gamma_inf_deg": ("gamma_inf", _deg, dict(min=0.0, min_open=True, max=90.0)),
+    "close_hauled_deg": ("close_hauled", _deg, dict(min=0.0, min_open=True, max=180.0)),
+    "rudder_max_deg": ("rudder_max", _deg, dict(min=0.0, min_open=True, max=90.0)),
+    "sail_beta_deg": ("sail_beta", _deg, dict(min=0.0, min_open=True, max=89.0)),
+    "sheet_max_deg": ("sheet_max", _deg, dict(min=0.0, min_open=True, max=90.0)),
+    "tack_turn_max_deg": ("tack_turn_max", _deg, dict(min=0.0, max=180.0)),
+}
+LINE_SWITCHES = ("trim_to_heading", "tack_aid")  # true or false
+LINE_PRESETS = ("sailverify", "published")
+WAYPOINT_MODES = ("sites", "route")  # or an explicit list of points
 # Boat parameters p1..p11 and their bounds (friction and wave torque may be 0).
 BOAT_BOUNDS = {f"p{i}": dict(min=0.0) for i in range(1, 12)}
 for _k in ("p4", "p5", "p9", "p10"):
@@ -97,9 +113,15 @@ class Mission:
     resolution_m: float
     hull_margin_m: float
     boat: BoatParams
-    controller: ControllerParams
+    controller: ControllerParams  # the Voronoi controller's settings
     sha256: str  # of the mission file and the land file it names
     files: tuple[Path, ...] = field(default=())
+    kind: str = "voronoi"  # the controller flown: "voronoi" | "line_following"
+    line: LineParams = LineParams()  # the line follower's settings
+    # its waypoints between the start and the target: "sites" (the reference points in
+    # order), "route" (the shortest water route, simplified) or local points (m)
+    waypoints: str | tuple = "sites"
+    route_clearance_m: float | None = None  # "route": kept this far from land (m)
 
 
 @dataclass(frozen=True)
@@ -115,6 +137,7 @@ class CompiledMission:
     area_sdf: Raster  # signed distance to the area's edge (m), > 0 inside
     shore: ShoreTable  # boundary segments near each cell: exact clearance near the shore
     compile_s: float
+    waypoints: np.ndarray = None  # [W, 2] the line follower's: start, ..., target (m)
 
     @property
     def names(self) -> list[str]:
@@ -271,7 +294,17 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         **{k: boat_t.number(k, getattr(BoatParams(), k), **b) for k, b in BOAT_BOUNDS.items()}
     )
     boat_t.done()
-    controller = _controller(doc.table("controller"))
+    controller, kind = _controller(doc.table("controller"))
+    lf = doc.table("line_following")
+    line, waypoints, route_clearance = line_settings(lf, LineParams())
+    if not isinstance(waypoints, str):
+        waypoints = tuple(
+            in_water(lf, f"waypoints[{i}]", local(check_lonlat(lf, f"waypoints[{i}]", p)), margin)
+            for i, p in enumerate(waypoints)
+        )
+    lf.done()
+    if kind == "line_following" and waypoints == "sites" and not sites and not allow_no_sites:
+        raise lf.error("waypoints", "no sites to follow: give waypoints or 'route'")
     doc.done()
 
     return Mission(
@@ -293,14 +326,52 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         controller=controller,
         sha256=_file_hash(files),
         files=tuple(files),
+        kind=kind,
+        line=line,
+        waypoints=waypoints,
+        route_clearance_m=route_clearance,
     )
 
 
-def _controller(t: Table) -> ControllerParams:
-    """The [controller] table: a preset ("sailverify", the default, or "paper": the paper's
-    literal controller, see `model.controller.PAPER`), then the settings it names."""
+def line_settings(t: Table, base: LineParams):
+    """The [line_following] settings of a mission or a campaign over ``base``:
+    ``(LineParams, waypoints, route_clearance_m)``; waypoints as written (a mode or a list
+    of points in the file's frame), the caller checks and projects them. A preset
+    ("published": the law exactly as published, `model.line_following.PUBLISHED`) comes
+    first, then the settings named."""
+    from model.line_following import PUBLISHED
+
+    if t.string("preset", choices=LINE_PRESETS) == "published":
+        base = base._replace(**PUBLISHED)
+    values = {}
+    for key in LINE_SWITCHES:
+        value, present = t._get(key, None, False)
+        if present:
+            if not isinstance(value, bool):
+                raise t.error(key, "expected true or false")
+            values[key] = float(value)
+    for key, (param, conv, bounds) in LINE_KEYS.items():
+        v = t.number(key, **bounds)
+        if v is not None:
+            values[param] = conv(v)
+    waypoints = "sites"
+    if t.has("waypoints"):
+        if isinstance(t.data["waypoints"], str):
+            waypoints = t.string("waypoints", choices=WAYPOINT_MODES)
+        else:
+            waypoints = t.points("waypoints", min_length=1)
+    clearance = t.number("route_clearance_m", min=0.0)
+    return base._replace(**values), waypoints, clearance
+
+
+def _controller(t: Table) -> tuple[ControllerParams, str]:
+    """The [controller] table: the kind flown ("voronoi", the default, or
+    "line_following", see [line_following]), the Voronoi controller's preset
+    ("sailverify", the default, or "paper": the paper's literal controller, see
+    `model.controller.PAPER`), then the settings it names."""
     from model.controller import PAPER
 
+    kind = t.string("kind", default="voronoi", choices=KINDS)
     defaults, values = ControllerParams(), {}
     if t.string("preset", default="sailverify", choices=PRESETS) == "paper":
         defaults = defaults._replace(**PAPER)
@@ -317,7 +388,7 @@ def _controller(t: Table) -> ControllerParams:
         raise t.error(
             "sheet_max_deg", f"must be above sheet_min_deg ({rad_to_deg(cp.sheet_min):g})"
         )
-    return cp
+    return cp, kind
 
 
 # --- compile ----------------------------------------------------------------------------
@@ -361,7 +432,7 @@ def compile_mission(m: Mission) -> CompiledMission:
         shore = build_shore_table(m.land, m.area, land_sdf, area_sdf)
     except ValueError as e:
         raise InputError(m.path, "map.resolution_m", str(e)) from None
-    return CompiledMission(
+    cm = CompiledMission(
         mission=m,
         points=points,
         headings=headings,
@@ -370,8 +441,33 @@ def compile_mission(m: Mission) -> CompiledMission:
         land_sdf=land_sdf,
         area_sdf=area_sdf,
         shore=shore,
-        compile_s=time.perf_counter() - t0,
+        compile_s=0.0,
     )
+    return dataclasses.replace(cm, waypoints=line_waypoints(cm), compile_s=time.perf_counter() - t0)
+
+
+def line_waypoints(cm: CompiledMission) -> np.ndarray:
+    """[W, 2] the line follower's waypoints (m): the start, the mission's waypoints (the
+    reference points in order, the simplified water route, or the listed points), the
+    target."""
+    m = cm.mission
+    if m.waypoints == "route":
+        from verify.engine.ideal import clear_route
+
+        clearance = m.route_clearance_m
+        if clearance is None:
+            clearance = max(2.0 * m.line.corridor, m.hull_margin_m)
+        route = clear_route(cm, clearance)
+        if route is None:
+            raise InputError(
+                m.path, "line_following.waypoints", "no water route from the start to the target"
+            )
+        return route
+    inner = cm.points if m.waypoints == "sites" else np.asarray(m.waypoints, float)
+    pts = np.vstack([np.asarray(m.start, float)[None], inner.reshape(-1, 2), m.target])
+    # a leg needs a direction: drop waypoints that repeat the one before
+    keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-6]
+    return pts[keep]
 
 
 # --- geometry for reports ---------------------------------------------------------------
