@@ -190,3 +190,36 @@ def test_the_line_follower_reaches_the_target_in_every_wind_on_open_water(tmp_pa
     reached = sum(r["outcome"] == "reached" for r in fair)
     assert reached >= 0.9 * len(fair), reached
     assert not [r for r in sweep if r["outcome"] == "collision"]
+
+
+def _line_mission(folder, extra=""):
+    path = write_mission(folder, "open water", **OPEN)
+    path.write_text(path.read_text() + f'\n[controller]\nkind = "line_following"\n{extra}')
+    return path
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ('\n[line_following]\nwaypoints = "nowhere"\n', "line_following.waypoints"),
+        ("\n[line_following]\nwaypoints = [[5000.0, 100.0]]\n", "line_following.waypoints[0]"),
+        ("\n[line_following]\ncorridor_m = 0.0\n", "line_following.corridor_m"),
+        ('\n[line_following]\ntack_aid = "yes"\n', "line_following.tack_aid"),
+        ('\n[line_following]\npreset = "jaulin"\n', "line_following.preset"),
+    ],
+)
+def test_bad_line_following_settings_are_one_line(tmp_path, capsys, extra, field):
+    path = _line_mission(tmp_path, extra)
+    code, out, err = run_cli(["mission", "check", path], capsys)
+    assert code == 2 and err.count("\n") == 1 and f": {field}: " in err, err
+
+
+def test_export_c_and_design_are_for_the_voronoi_controller(tmp_path, capsys):
+    path = _line_mission(tmp_path)
+    code, _, err = run_cli(["export-c", path, "--out", tmp_path / "c"], capsys)
+    assert code == 2 and "controller.kind" in err and "Voronoi controller only" in err
+    assert not (tmp_path / "c").exists()
+    campaign = tmp_path / "c.toml"
+    campaign.write_text('[campaign]\nname = "c"\nmission = "mission.toml"\nhorizon_s = 600.0\n')
+    code, _, err = run_cli(["design", campaign, "--out", tmp_path / "d"], capsys)
+    assert code == 2 and "controller.kind" in err and not (tmp_path / "d").exists()

@@ -373,6 +373,12 @@ def export_c(mission_file: Path, out: Path):
     from verify.export_c import export_c as write
 
     cm = _compiled(mission_file)
+    if cm.mission.kind != "voronoi":
+        raise InputError(
+            mission_file,
+            "controller.kind",
+            f"export-c writes the Voronoi controller only; this mission flies {cm.mission.kind!r}",
+        )
     for path in write(cm, out):
         click.echo(f"wrote {path}")
     return 0

@@ -139,14 +139,19 @@ def fisher(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> dict:
     }
 
 
-def _vane_groups(a: pd.DataFrame, b: pd.DataFrame) -> pd.Series | None:
-    """Per scenario: whether the vane stuck before the run ended (on the side that reads
-    a vane; None when neither folder has vane columns)."""
+def _vane_groups(a: pd.DataFrame, b: pd.DataFrame):
+    """Per scenario, from the side that flies the vane (B first): whether its vane stuck
+    before the run ended, and its stuck-vane rate where the campaign varies it (None
+    where the folders have no vane columns)."""
     for df in (b, a):
         if "vane_stuck_at_s" in df:
             stuck = df["vane_stuck_at_s"].to_numpy() < df["end_time_s"].to_numpy()
-            return pd.Series(np.where(stuck, "vane stuck during the run", "vane sound"))
-    return None
+            fault = pd.Series(np.where(stuck, "vane stuck during the run", "vane sound"))
+            rate = df["vane_stuck_rate_per_h"]
+            if rate.nunique() < 2:
+                return fault, None
+            return fault, pd.Series([f"{r:g} stuck vanes per hour" for r in rate])
+    return None, None
 
 
 def compare(dir_a, dir_b, out, unpaired: bool = False, sector_deg: float = 45.0) -> dict:
@@ -168,7 +173,7 @@ def compare(dir_a, dir_b, out, unpaired: bool = False, sector_deg: float = 45.0)
     groups = []
     if paired:
         by = [("sector", pd.Series(sectors(a["wind_from_deg"], sector_deg)))]
-        by.append(("vane", _vane_groups(a, b)))
+        by += list(zip(("vane", "vane rate"), _vane_groups(a, b), strict=True))
         for name, labels in by:
             if labels is None:
                 continue
@@ -221,15 +226,29 @@ def markdown(r: dict) -> str:
 
     for name, t in r["overall"].items():
         lines.append(row(name, t))
-    for by in ("sector", "vane"):
+    titles = {"sector": "wind sector", "vane": "vane fault", "vane rate": "vane fault rate"}
+
+    def brief(t):
+        return (
+            f"{_pct(t['rate_a'])} | {_pct(t['rate_b'])} | {100 * t['difference']:+.1f} "
+            f"[{100 * t['difference_lower']:+.1f}, {100 * t['difference_upper']:+.1f}] | "
+            f"{t['p_value']:.3g}"
+        )
+
+    for by, title in titles.items():
         rows = [g for g in r["groups"] if g["by"] == by]
         if rows:
-            lines += ["", f"## Arrival by {'wind sector' if by == 'sector' else 'vane fault'}", ""]
+            lines += ["", f"## By {title}", ""]
             lines += [
-                "| group | A | B | B - A [95 %] | discordant | p |",
-                "|---|---|---|---|---|---|",
+                "| group | n | arrival A | B | B - A [95 %] pt | p "
+                "| collision A | B | B - A [95 %] pt | p |",
+                "|---|---|---|---|---|---|---|---|---|---|",
             ]
-            lines += [row(g["group"], g["arrival"]) for g in rows]
+            lines += [
+                f"| {g['group']} | {g['arrival']['n']} | {brief(g['arrival'])} | "
+                f"{brief(g['collision'])} |"
+                for g in rows
+            ]
     return "\n".join(lines) + "\n"
 
 

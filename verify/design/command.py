@@ -34,6 +34,13 @@ def _check_inputs(campaign_path, out, budget_minutes, seed, force):
     if budget_minutes is not None and not budget_minutes > 0:
         raise InputError(COMMAND_LINE, "--budget-minutes", f"must be > 0, got {budget_minutes:g}")
     campaign = load_campaign(campaign_path, allow_no_sites=True)
+    if campaign.mission.kind != "voronoi":
+        raise InputError(
+            campaign_path,
+            "controller.kind",
+            f"design and repair place Voronoi sites and headings; this campaign flies "
+            f"{campaign.mission.kind!r}",
+        )
     search_seed = campaign.seed + 1 if seed is None else seed
     if search_seed == campaign.seed:
         raise InputError(

@@ -294,19 +294,21 @@ def load_campaign(
 
 
 def _flown(mission: Mission, ctrl: Table, lf: Table) -> Mission:
-    """The mission as this campaign flies it: ``[controller] kind`` and the numbers of
-    ``[line_following]`` override the mission's (its waypoints stay the mission's)."""
+    """The mission as this campaign flies it: ``[controller] kind`` and
+    ``[line_following]`` override the mission's (waypoints as a mode, "sites" or
+    "route"; a list of points belongs in the mission, in its frame)."""
     from verify.missions.mission import KINDS, line_settings
 
     kind = ctrl.string("kind", default=mission.kind, choices=KINDS)
     line, waypoints, clearance = line_settings(lf, mission.line)
-    if lf.has("waypoints"):
-        raise lf.error("waypoints", "set in the mission's [line_following], not the campaign")
+    if lf.has("waypoints") and not isinstance(waypoints, str):
+        raise lf.error("waypoints", "a list of points belongs in the mission's [line_following]")
     lf.done()
     return replace(
         mission,
         kind=kind,
         line=line,
+        waypoints=waypoints if lf.has("waypoints") else mission.waypoints,
         route_clearance_m=mission.route_clearance_m if clearance is None else clearance,
     )
 
