@@ -421,13 +421,41 @@ def map_extract(bbox: str, out: Path):
 @click.option("--resume", is_flag=True, help="Finish an interrupted campaign in OUT.")
 @click.option("--force", is_flag=True, help="Discard what OUT holds and start over.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
+@click.option(
+    "--until-decided",
+    is_flag=True,
+    help="Stop after the chunk that decides the gate's arrival and collision checks "
+    "(anytime-valid bounds).",
+)
+@click.option(
+    "--max-scenarios",
+    type=click.IntRange(min=1),
+    help="With --until-decided: the most scenarios to run (default: the campaign's).",
+)
+def run(
+    campaign_file,
+    out,
+    scenarios,
+    seed,
+    chunk_size,
+    resume,
+    force,
+    quiet,
+    until_decided,
+    max_scenarios,
+):
     """Run a Monte Carlo campaign into a results folder (Parquet + manifest)."""
     _use_all_cores()
     from verify.analysis.summary import outcome_lines
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import run_campaign
 
+    if max_scenarios is not None:
+        if not until_decided:
+            raise InputError(COMMAND_LINE, "--max-scenarios", "only with --until-decided")
+        if scenarios is not None:
+            raise InputError(COMMAND_LINE, "--max-scenarios", "give --scenarios or this, not both")
+        scenarios = max_scenarios
     campaign = load_campaign(campaign_file, scenarios, seed, chunk_size)
     _stop_on_signals()
     manifest = run_campaign(
@@ -437,6 +465,7 @@ def run(campaign_file, out, scenarios, seed, chunk_size, resume, force, quiet):
         force=force,
         quiet=quiet,
         log=lambda m: click.echo(m, err=True),
+        until_decided=until_decided,
     )
     for line in outcome_lines(out, manifest):
         click.echo(line)

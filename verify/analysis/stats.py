@@ -271,6 +271,12 @@ def analyze(folder, overrides=None) -> dict:
             q: float(df["min_clearance_m"].quantile(float(q))) for q in ("0.01", "0.05", "0.5")
         },
     }
+    if "sequential" in manifest:  # its size was chosen by looking: anytime-valid bounds
+        from verify.analysis.sequential import anytime_outcomes
+
+        alpha = 1.0 - s["confidence"]
+        summary["outcomes"] = anytime_outcomes(summary["outcomes"], len(df), alpha)
+        summary["sequential"] = manifest["sequential"]
     with atomic_path(folder / "sites.parquet") as tmp:
         sites.to_parquet(tmp, index=False)
     with atomic_path(folder / "site_sectors.parquet") as tmp:

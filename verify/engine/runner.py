@@ -72,8 +72,15 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
     return R.done_chunks(manifest), manifest
 
 
-def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=print) -> dict:
+def run_campaign(
+    campaign, out, resume=False, force=False, quiet=False, log=print, until_decided=False
+) -> dict:
     """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest.
+
+    ``until_decided``: look after every chunk and stop once the gate's arrival and
+    collision checks are decided by anytime-valid bounds (`verify.analysis.sequential`),
+    or at the campaign's number of scenarios; the folder is then complete with the
+    scenarios run, and its manifest's "sequential" entry says how it was decided.
 
     One writer at a time (``OUT/.lock``). A failed write (disk full, no permission) is an
     `InputError` naming the folder, with the parts written so far intact for ``--resume``;
@@ -84,7 +91,7 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
         raise InputError(out, "--out", "exists and is not a folder")
     with R.hold_lock(out, log):
         try:
-            return _run_locked(campaign, out, resume, force, quiet, log)
+            return _run_locked(campaign, out, resume, force, quiet, log, until_decided)
         except OSError as e:
             raise InputError(
                 out,
@@ -94,7 +101,7 @@ def run_campaign(campaign, out, resume=False, force=False, quiet=False, log=prin
             ) from None
 
 
-def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
+def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=False) -> dict:
     import jax
 
     from verify.engine import simulate as E
@@ -149,9 +156,12 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
 
     todo = [c for c in range(n_chunks) if c not in done]
     progress = _Progress(n, n - sum(min(size, n - c * size) for c in todo), quiet)
+    look = _Looks(campaign, out, done) if until_decided else None
     compiled = None
     try:
         for chunk in todo:
+            if look is not None and look.decided:
+                break
             ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
             keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, n_lanes)
             ideal_s, horizon = horizons(campaign, cm, ideal, cols, n_lanes)
@@ -184,6 +194,8 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
             files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
             done.add(chunk)
             manifest["chunks"]["done"] = sorted(done)
+            if look is not None:
+                manifest["sequential"] = look.add(table.column("outcome").to_pylist())
             R.write_manifest(out, manifest)
             progress.chunk_done(len(ids))
             _stop_if_asked()
@@ -197,6 +209,8 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
         ) from None
     finally:
         progress.close()
+    if look is not None:
+        look.finish(manifest, log)
     manifest["status"] = "complete"
     timings["wall_s"] = round(timings.get("wall_s", 0.0) + time.perf_counter() - t_wall, 3)
     if timings["engine_s"] > 0:
@@ -204,6 +218,51 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log) -> dict:
     R.write_manifest(out, manifest)
     _warn_short_horizon(out, campaign, log)
     return manifest
+
+
+class _Looks:
+    """The sequential stopping rule's state: outcome counts of the chunks run so far."""
+
+    def __init__(self, campaign, out: Path, done):
+        self.thresholds = campaign.gate
+        self.confidence = campaign.report["confidence"]
+        self.cap = campaign.scenarios
+        self.counts: dict[str, int] = {}
+        self.n = 0
+        self.state = None
+        if done:  # resumed: the chunks already written count
+            self.add(R.read_scenarios(out, columns=["outcome"])["outcome"].tolist())
+
+    @property
+    def decided(self) -> bool:
+        return self.state is not None and self.state["decided"]
+
+    def add(self, outcomes) -> dict:
+        from verify.analysis.sequential import summary
+
+        for o in outcomes:
+            self.counts[o] = self.counts.get(o, 0) + 1
+        self.n += len(outcomes)
+        alpha = 1.0 - self.confidence
+        self.state = summary(self.counts, self.n, self.thresholds, alpha, self.confidence)
+        self.state["max_scenarios"] = self.cap
+        return self.state
+
+    def finish(self, manifest: dict, log) -> None:
+        """The folder holds the scenarios run: record their number as the campaign's."""
+        manifest["campaign"]["scenarios"] = self.n
+        manifest["sequential"] = self.state
+        checks = ", ".join(
+            f"{k} {c['verdict'] or 'undecided'}" for k, c in self.state["checks"].items()
+        )
+        if self.state["decided"]:
+            fixed = max(c["fixed_size_needed"] or 0 for c in self.state["checks"].values())
+            log(
+                f"decided after {self.n} of at most {self.cap} scenarios ({checks}); "
+                f"a fixed-size campaign would have needed {fixed}"
+            )
+        else:
+            log(f"not decided after {self.n} scenarios, the most asked for ({checks})")
 
 
 def _warn_short_horizon(out: Path, campaign, log) -> None:
