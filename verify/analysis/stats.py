@@ -272,7 +272,7 @@ def analyze(folder, overrides=None) -> dict:
         },
     }
     if "sequential" in manifest:  # its size was chosen by looking: anytime-valid bounds
-        from verify.analysis.sequential import anytime_outcomes
+        from verify.rare.sequential import anytime_outcomes
 
         alpha = 1.0 - s["confidence"]
         summary["outcomes"] = anytime_outcomes(summary["outcomes"], len(df), alpha)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_psi
+from verify.errors import InputError
 from verify.missions.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
 from verify.missions.tomlread import Table, load_toml
 
@@ -114,6 +115,18 @@ class Campaign:
     # horizon_s = "auto": each scenario's horizon is this multiple of its ideal time,
     # capped at horizon_s (None: every scenario has horizon_s)
     horizon_factor: float | None = None
+    # explicit scenarios ([campaign] scenarios_file): one row per scenario, its id (which
+    # gives its noise) and every sampled column; None: drawn from the distributions
+    explicit: object = None
+
+    def positions(self, scenario_ids) -> np.ndarray:
+        """Where scenarios of these ids are in the campaign's order (the runner's ids):
+        the ids themselves, or the rows of the explicit file that hold them."""
+        ids = np.asarray(scenario_ids, dtype=np.int64)
+        if self.explicit is None:
+            return ids
+        index = {int(v): i for i, v in enumerate(self.explicit["scenario_id"])}
+        return np.array([index[int(i)] for i in ids], dtype=np.int64)
 
     @property
     def horizon_steps(self) -> int:
@@ -198,6 +211,7 @@ def load_campaign(
     name = c.string("name", required=True)
     mission_name = c.string("mission", required=True)
     n = c.integer("scenarios", 1000, min=1, max=10**9)
+    explicit_name = c.string("scenarios_file")
     s = c.integer("seed", 0, min=0, max=2**31 - 1)
     horizon_factor = None
     if c.has("horizon_s") and isinstance(c.data["horizon_s"], str):
@@ -267,14 +281,24 @@ def load_campaign(
             f"some scenarios would have sheet_max_deg <= sheet_min_deg ({hi_min:g} <= {lo_max:g})",
         )
 
+    explicit = None
+    if explicit_name is not None:
+        if c.has("scenarios"):
+            raise c.error(
+                "scenarios", "not with scenarios_file (the file's rows are the scenarios)"
+            )
+        explicit = _explicit(path, c, explicit_name, mission, dists)
+        n = len(explicit)
     if scenarios is not None:
-        n = scenarios
+        n = min(scenarios, n) if explicit is not None else scenarios
     if seed is not None:
         s = seed
     if chunk_size is not None:
         chunk = chunk_size
     h = hashlib.sha256(path.read_bytes())
     h.update(mission.sha256.encode())
+    if explicit_name is not None:
+        h.update((path.parent / explicit_name).read_bytes())
     return Campaign(
         name,
         path,
@@ -290,7 +314,28 @@ def load_campaign(
         report,
         gate,
         horizon_factor,
+        explicit,
     )
+
+
+def _explicit(path: Path, c: Table, name: str, mission, dists):
+    """The scenarios file of an explicit campaign: Parquet, one row per scenario with
+    ``scenario_id`` (unique, >= 0), every sampled column and the start position."""
+    import pandas as pd
+
+    file = path.parent / name
+    try:
+        df = pd.read_parquet(file)
+    except (OSError, ValueError) as e:
+        raise c.error("scenarios_file", f"cannot read {file} as Parquet ({e})") from None
+    need = ["scenario_id", *dists, "start_x_m", "start_y_m", "vane_stuck_at_s"]
+    missing = [col for col in need if col not in df.columns]
+    if missing:
+        raise InputError(file, missing[0], "missing: an explicit scenario needs every column")
+    ids = df["scenario_id"]
+    if len(df) == 0 or (ids < 0).any() or ids.duplicated().any():
+        raise InputError(file, "scenario_id", "needs at least one row and unique ids >= 0")
+    return df[need].reset_index(drop=True)
 
 
 def _flown(mission: Mission, ctrl: Table, lf: Table) -> Mission:
@@ -361,6 +406,12 @@ def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
     import jax
     import jax.numpy as jnp
 
+    if campaign.explicit is not None:  # the rows at these positions, as they were written
+        rows = campaign.explicit.iloc[np.asarray(ids, dtype=np.int64)]
+        return {
+            k: rows[k].to_numpy(dtype=np.int64 if k == "scenario_id" else np.float64)
+            for k in rows.columns
+        }
     keys = stream(scenario_keys(campaign.seed, ids), "params")
     out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
     order = [col for col, _ in QUANTITIES.values()] + [f"ctrl_{k}" for k in CONTROLLER_KEYS]

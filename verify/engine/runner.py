@@ -78,7 +78,7 @@ def run_campaign(
     """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest.
 
     ``until_decided``: look after every chunk and stop once the gate's arrival and
-    collision checks are decided by anytime-valid bounds (`verify.analysis.sequential`),
+    collision checks are decided by anytime-valid bounds (`verify.rare.sequential`),
     or at the campaign's number of scenarios; the folder is then complete with the
     scenarios run, and its manifest's "sequential" entry says how it was decided.
 
@@ -102,7 +102,6 @@ def run_campaign(
 
 
 def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=False) -> dict:
-    import jax
 
     from verify.engine import simulate as E
     from verify.missions.mission import compile_mission, write_geometry
@@ -120,24 +119,17 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=Fa
     t_wall = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     cm = compile_mission(campaign.mission)
-    from verify.engine.ideal import Polar, water_route
-
-    ideal = (water_route(cm), Polar(cm.mission))  # for each scenario's ideal time
     files = dict(previous["files"]) if previous else {}
     if previous is None:
         write_geometry(cm, out / R.MISSION)
         for p in sorted((out / R.MISSION).iterdir()):
             files[f"{R.MISSION}/{p.name}"] = R.file_entry(p)
 
-    devices = jax.devices()
-    n_lanes = E.lanes(min(size, n), len(devices))
-    ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
-    steps = campaign.block_steps
-    segment = E.make_segment(steps)
-    shard, replicate = _shardings(devices)
-    ctx_d = jax.device_put(ctx, replicate)  # shared by every chunk
+    engine = ChunkEngine(campaign, cm, min(size, n))
+    n_lanes = engine.n_lanes
 
     timings = dict(previous.get("timings", {})) if previous else {}
+    timings.pop("compile_s", None)  # this run's
     timings.setdefault("engine_s", 0.0)
     timings.setdefault("boat_steps", 0)
     manifest = {
@@ -157,40 +149,21 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=Fa
     todo = [c for c in range(n_chunks) if c not in done]
     progress = _Progress(n, n - sum(min(size, n - c * size) for c in todo), quiet)
     look = _Looks(campaign, out, done) if until_decided else None
-    compiled = None
+
+    def on_segment(ended, steps):
+        _stop_if_asked()
+        progress.chunk(ended, steps)
+
     try:
         for chunk in todo:
             if look is not None and look.decided:
                 break
             ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
-            keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, n_lanes)
-            ideal_s, horizon = horizons(campaign, cm, ideal, cols, n_lanes)
-            carry = E.init_carry(start, params, ctx, padding, horizon)
-            carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
-            t0 = time.perf_counter()
-            if compiled is None:
-                compiled = segment.lower(carry, keys, params, ctx_d, 0).compile()
-                timings["compile_s"] = round(time.perf_counter() - t0, 3)
-            carry, samples = E.run_to_end(
-                compiled,
-                carry,
-                keys,
-                params,
-                ctx_d,
-                campaign.horizon_steps,
-                steps,
-                len(ids),
-                lambda ended, steps: (_stop_if_asked(), progress.chunk(ended, steps)),
-                compact=segment,
-            )
-            real = len(ids)
-            rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)
-            end = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.sim.boat)
-            timings["engine_s"] = round(timings["engine_s"] + time.perf_counter() - t0, 3)
-            timings["boat_steps"] = int(timings["boat_steps"] + rec.end_step.sum())
-            tracks = _tracks_table(ids, samples, steps, campaign.dt_s)
+            table, tracks, run = engine.run(ids, on_segment=on_segment)
+            timings.setdefault("compile_s", run["compile_s"])
+            timings["engine_s"] = round(timings["engine_s"] + run["engine_s"], 3)
+            timings["boat_steps"] = int(timings["boat_steps"] + run["boat_steps"])
             files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
-            table = _scenarios_table(cols, rec, end, cm, campaign, ideal_s)
             files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
             done.add(chunk)
             manifest["chunks"]["done"] = sorted(done)
@@ -220,6 +193,75 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=Fa
     return manifest
 
 
+class ChunkEngine:
+    """The engine for one campaign: compiled once, then runs batches of at most
+    ``batch`` scenarios (the campaign's, by id, or explicit columns) to their end."""
+
+    def __init__(self, campaign, cm, batch: int):
+        import jax
+
+        from verify.engine import simulate as E
+        from verify.engine.ideal import Polar, water_route
+
+        self.campaign, self.cm = campaign, cm
+        self.ideal = (water_route(cm), Polar(cm.mission))  # for each scenario's ideal time
+        self.devices = jax.devices()
+        self.n_lanes = E.lanes(batch, len(self.devices))
+        self.ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
+        self.segment = E.make_segment(campaign.block_steps)
+        self.shard, replicate = _shardings(self.devices)
+        self.ctx_d = jax.device_put(self.ctx, replicate)  # shared by every batch
+        self.compiled = None
+
+    def run(self, ids, cols=None, on_segment=None):
+        """Run the scenarios at positions ``ids`` (or given by ``cols``, explicit columns
+        with their ``scenario_id``): (scenarios table, tracks table, {"engine_s",
+        "compile_s", "boat_steps"})."""
+        import jax
+
+        from verify.engine import simulate as E
+
+        campaign, steps = self.campaign, self.campaign.block_steps
+        keys, params, start, padding, cols = E.prepare_batch(
+            campaign, self.cm, ids, self.n_lanes, cols=cols
+        )
+        ideal_s, horizon = horizons(campaign, self.cm, self.ideal, cols, self.n_lanes)
+        carry = E.init_carry(start, params, self.ctx, padding, horizon)
+        carry, keys, params = (jax.device_put(x, self.shard) for x in (carry, keys, params))
+        t0 = time.perf_counter()
+        compile_s = 0.0
+        if self.compiled is None:
+            self.compiled = self.segment.lower(carry, keys, params, self.ctx_d, 0).compile()
+            compile_s = round(time.perf_counter() - t0, 3)
+        real = len(cols["scenario_id"])
+        carry, samples = E.run_to_end(
+            self.compiled,
+            carry,
+            keys,
+            params,
+            self.ctx_d,
+            campaign.horizon_steps,
+            steps,
+            real,
+            on_segment,
+            compact=self.segment,
+        )
+        rec = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.rec)
+        end = jax.tree.map(lambda a, k=real: np.asarray(a)[:k], carry.sim.boat)
+        engine_s = time.perf_counter() - t0
+        tracks = _tracks_table(cols["scenario_id"], samples, steps, campaign.dt_s)
+        table = _scenarios_table(cols, rec, end, self.cm, campaign, ideal_s)
+        return (
+            table,
+            tracks,
+            {
+                "engine_s": engine_s,
+                "compile_s": compile_s,
+                "boat_steps": int(rec.end_step.sum()),
+            },
+        )
+
+
 class _Looks:
     """The sequential stopping rule's state: outcome counts of the chunks run so far."""
 
@@ -238,7 +280,7 @@ class _Looks:
         return self.state is not None and self.state["decided"]
 
     def add(self, outcomes) -> dict:
-        from verify.analysis.sequential import summary
+        from verify.rare.sequential import summary
 
         for o in outcomes:
             self.counts[o] = self.counts.get(o, 0) + 1
@@ -347,6 +389,7 @@ def horizons(campaign, cm, ideal, cols, n_lanes: int):
 def _scenarios_table(cols, rec, end, cm, campaign, ideal_s) -> pa.Table:
     from model.angles import math_to_bearing
     from verify.engine.causes import classify
+    from verify.engine.robustness import robustness
     from verify.engine.simulate import OUTCOMES
     from verify.missions.mission import nearest_site
 
@@ -373,6 +416,16 @@ def _scenarios_table(cols, rec, end, cm, campaign, ideal_s) -> pa.Table:
     data["min_target_distance_m"] = rec.min_target.astype(np.float64)
     data["ideal_time_s"] = ideal_s
     data["horizon_s"] = rec.horizon.astype(np.float64) * dt
+    m = cm.mission
+    data["robustness_m"] = robustness(
+        data["outcome"],
+        data["min_clearance_m"],
+        m.hull_margin_m,
+        data["min_target_distance_m"],
+        m.target_radius_m,
+        data["end_time_s"],
+        data["horizon_s"],
+    )
     data["cause"] = classify(
         data["outcome"],
         data["irons_max_s"],
@@ -513,7 +566,8 @@ def replay_scenario(folder, scenario_id: int):
 
     ctx = E.make_context(cm, campaign.dt_s, campaign.horizon_steps)
     n_lanes = E.lanes(1, 1)
-    keys, params, start, padding, cols = E.prepare_batch(campaign, cm, [scenario_id], n_lanes)
+    at = campaign.positions([scenario_id])
+    keys, params, start, padding, cols = E.prepare_batch(campaign, cm, at, n_lanes)
     _, horizon = horizons(campaign, cm, (water_route(cm), Polar(cm.mission)), cols, n_lanes)
     carry = E.init_carry(start, params, ctx, padding, horizon)
     block = E.make_replay_block(campaign.block_steps)

@@ -1,0 +1,1 @@
+"""Rare failures: stopping when decided, searching for counterexamples, estimating small probabilities."""
