@@ -10,8 +10,8 @@ import pytest
 from campaign_files import tiny_campaign
 from clirun import run_cli
 
-from verify.rare.sequential import confidence_sequence, fixed_size_needed, verdicts
 from verify.analysis.stats import clopper_pearson
+from verify.rare.sequential import confidence_sequence, fixed_size_needed, verdicts
 
 STREAMS, LOOK, LOOKS = 2000, 64, 64  # 2000 streams, a look every 64 trials, up to 4096
 
