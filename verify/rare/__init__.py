@@ -1,1 +1,2 @@
-"""Rare failures: stopping when decided, searching for counterexamples, estimating small probabilities."""
+"""Rare failures: stop when the verdict is decided, search for counterexamples,
+estimate small probabilities."""
