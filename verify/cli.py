@@ -360,6 +360,53 @@ def compare_command(dir_a: Path, dir_b: Path, out: Path | None, unpaired: bool, 
     return 0
 
 
+@cli.command("falsify")
+@click.argument("campaign_file", metavar="CAMPAIGN", type=click.Path(path_type=Path))
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Folder."
+)
+@click.option(
+    "--budget",
+    type=int,
+    default=4096,
+    show_default=True,
+    help="Scenarios to simulate in the search.",
+)
+@click.option("--seed", type=click.IntRange(min=0, max=100), default=0, show_default=True)
+@click.option(
+    "--property",
+    "prop",
+    type=click.Choice(["any", "collision"]),
+    default="any",
+    show_default=True,
+    help="Search for any failure, or for collisions only.",
+)
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop: str, quiet):
+    """Search the campaign's scenario space for failing scenarios (cross-entropy method).
+
+    Writes the failures with their explicit parameters (failures.parquet), a campaign of
+    exactly those (campaign.toml) and its run (results/, for `sailverify replay`), ranked
+    by robustness and grouped by site (failures.md). Exit 1 when it finds any.
+    """
+    _use_all_cores()
+    from verify.engine.campaign import load_campaign
+    from verify.rare.falsify import falsify
+
+    if budget < 1:
+        raise InputError(COMMAND_LINE, "--budget", f"must be >= 1, got {budget}")
+    campaign = load_campaign(campaign_file)
+    record = falsify(
+        campaign, out, budget, seed, prop, quiet, log=lambda m: click.echo(m, err=True)
+    )
+    click.echo(
+        f"falsify: {record['failures']} failures in {record['simulated']} scenarios"
+        + (f", the first after {record['first_failure_after']}" if record["failures"] else "")
+        + f"; see {out}/failures.md"
+    )
+    return 1 if record["failures"] else 0
+
+
 @cli.command("export-c")
 @MISSION_ARG
 @click.option(

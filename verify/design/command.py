@@ -113,8 +113,9 @@ def _judge(cm, campaign, seed: int, n: int):
 
 
 def _write(out: Path, campaign, cm, plan, names, header, note):
-    from verify.design.mission_file import compiled, controller_keys, write_campaign, write_mission
+    from verify.design.mission_file import compiled, controller_keys, write_mission
     from verify.design.search import _sites
+    from verify.engine.campaign import rewrite_campaign
 
     sites = _sites(plan, names)
     cm = compiled(cm, sites, plan.controller)
@@ -126,7 +127,7 @@ def _write(out: Path, campaign, cm, plan, names, header, note):
         controller_keys(plan.controller),
         header,
     )
-    write_campaign(out / CAMPAIGN_FILE, campaign.path, MISSION_FILE, note)
+    rewrite_campaign(campaign.path, out / CAMPAIGN_FILE, MISSION_FILE, note=note)
 
 
 def _validate(out: Path, log, quiet: bool, folder: str = "validation"):

@@ -137,20 +137,3 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
                 shutil.copyfile(src, tmp)
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines))
-
-
-def write_campaign(path: Path, source: Path, mission_name: str, note: str) -> None:
-    """The input campaign file pointed at the designed mission (its text kept, so that its
-    comments stay), atomically."""
-    import re
-
-    from verify.atomic import atomic_path
-
-    text = source.read_text()
-    text, n = re.subn(
-        r'(?m)^(\s*mission\s*=\s*)"[^"]*"', lambda mo: f'{mo.group(1)}"{mission_name}"', text
-    )
-    if n != 1:
-        raise ValueError(f"{source}: cannot find the campaign's mission key")
-    with atomic_path(path) as tmp:
-        tmp.write_text(f"# {note}\n{text}")

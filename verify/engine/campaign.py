@@ -358,6 +358,29 @@ def _flown(mission: Mission, ctrl: Table, lf: Table) -> Mission:
     )
 
 
+def rewrite_campaign(source, path, mission: str, scenarios_file=None, note=None) -> None:
+    """A campaign file from another one, its text (and comments) kept: its mission key
+    pointed at ``mission`` and, with ``scenarios_file``, its scenarios listed in that file
+    instead of drawn (the ``scenarios`` key dropped). Written atomically."""
+    import re
+
+    from verify.atomic import atomic_path
+
+    text = Path(source).read_text()
+    line = f'scenarios_file = "{scenarios_file}"\n' if scenarios_file else ""
+    text, n = re.subn(
+        r'(?m)^(\s*mission\s*=\s*)"[^"]*"[^\n]*\n',
+        lambda mo: f'{mo.group(1)}"{mission}"\n{line}',
+        text,
+    )
+    if n != 1:
+        raise ValueError(f"{source}: cannot find the campaign's mission key")
+    if scenarios_file:
+        text = re.sub(r"(?m)^\s*scenarios\s*=\s*\d+[^\n]*\n", "", text, count=1)
+    with atomic_path(Path(path)) as tmp:
+        tmp.write_text((f"# {note}\n" if note else "") + text)
+
+
 def _boolean(t: Table, key: str, default: bool) -> bool:
     value, present = t._get(key, default, False)
     if present and not isinstance(value, bool):

@@ -541,11 +541,13 @@ def replay_scenario(folder, scenario_id: int):
     manifest = R.check_folder(folder, complete=False)
     resolved = manifest["campaign"]
     n = resolved["scenarios"]
-    if not 0 <= scenario_id < n:
-        raise InputError(COMMAND_LINE, "--scenario", f"must be in [0, {n - 1}], got {scenario_id}")
     campaign = load_campaign(
         resolved["path"], scenarios=n, seed=resolved["seed"], chunk_size=resolved["chunk_size"]
     )
+    if campaign.explicit is None and not 0 <= scenario_id < n:
+        raise InputError(COMMAND_LINE, "--scenario", f"must be in [0, {n - 1}], got {scenario_id}")
+    if campaign.explicit is not None and scenario_id not in set(campaign.explicit["scenario_id"]):
+        raise InputError(COMMAND_LINE, "--scenario", f"{scenario_id} is not one of the campaign's")
     if campaign.sha256 != resolved["sha256"]:
         raise InputError(
             resolved["path"],

@@ -1,0 +1,194 @@
+"""Search a campaign's scenario space for failures (falsification).
+
+The cross-entropy method (Rubinstein 1999; as falsification tools such as S-TaLiRo and
+Breach use it) on the campaign's cube (`verify.rare.space`): each round draws a
+population of scenarios from a product-Beta distribution (the first round: the
+campaign's own, uniform), runs them through the engine (fresh ids, so fresh noise), and
+refits the distribution to the elite: the scenarios of lowest robustness
+(`verify.engine.robustness`; the lowest 10 %, or every failure once there are more).
+Every scenario with negative robustness is a failure found. The search stops at its
+budget of simulated scenarios.
+
+What it writes (DIR): ``failures.parquet`` (each failure's explicit parameters and id),
+``campaign.toml`` (an explicit-scenario campaign of exactly those: `sailverify run` and
+`sailverify replay` reproduce them), ``results/`` (that campaign run, a results folder
+whose every scenario must fail again: the command checks it), ``falsify.json`` (the
+search's rounds) and ``failures.md`` (ranked by robustness, grouped by site).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from verify.errors import COMMAND_LINE, InputError
+from verify.rare.space import ProductBeta, Space
+
+ID_BASE = 1_000_000_000  # search scenarios' ids (their noise), clear of campaigns' own
+ELITE = 0.1
+PROPERTIES = ("any", "collision")
+
+
+def score(table: pd.DataFrame, prop: str, hull_margin_m: float) -> np.ndarray:
+    """The robustness searched downhill: the engine's (any failure), or only its
+    clearance part (collisions)."""
+    if prop == "collision":
+        return table["min_clearance_m"].to_numpy() - hull_margin_m
+    return table["robustness_m"].to_numpy()
+
+
+class Search:
+    """The engine on explicit scenarios of one campaign, batch by batch."""
+
+    def __init__(self, campaign, batch: int):
+        from verify.engine.runner import ChunkEngine
+        from verify.missions.mission import compile_mission
+
+        self.campaign = campaign
+        self.cm = compile_mission(campaign.mission)
+        self.space = Space.of(campaign)
+        self.engine = ChunkEngine(campaign, self.cm, batch)
+        self.batch = batch
+        self.simulated = 0
+
+    def run(self, u, ids) -> pd.DataFrame:
+        table, _, _ = self.engine.run(np.arange(len(ids)), cols=self.space.columns(u, ids))
+        self.simulated += len(ids)
+        return table.to_pandas()
+
+
+def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=False, log=print):
+    """Cross-entropy search for failures; writes DIR as described above and returns the
+    search's record."""
+    out = Path(out)
+    if budget < 1:
+        raise InputError(COMMAND_LINE, "--budget", f"must be >= 1, got {budget}")
+    if prop not in PROPERTIES:
+        raise InputError(COMMAND_LINE, "--property", f"one of {', '.join(PROPERTIES)}")
+    batch = min(campaign.chunk_size, 256, budget)
+    search = Search(campaign, batch)
+    if search.space.size == 0:
+        raise InputError(
+            campaign.path, "campaign", "nothing is varied: there is no space to search"
+        )
+    rng = np.random.default_rng(seed)
+    dist = ProductBeta.uniform(search.space.size)
+    margin = campaign.mission.hull_margin_m
+    found, rounds, t0, next_id = [], [], time.perf_counter(), ID_BASE + seed * 10_000_000
+    while search.simulated < budget:
+        n = min(batch, budget - search.simulated)
+        u = dist.sample(rng, n)
+        ids = np.arange(next_id, next_id + n)
+        next_id += n
+        table = search.run(u, ids)
+        rho = score(table, prop, margin)
+        failed = rho < 0
+        if failed.any():
+            hit = table[failed].copy()
+            hit["search_score_m"] = rho[failed]
+            hit["found_after"] = search.simulated - n + 1 + np.flatnonzero(failed)
+            found.append(hit)
+        elite = failed if failed.sum() > ELITE * n else rho <= np.quantile(rho, ELITE)
+        dist = dist.fitted(u[elite], np.ones(int(elite.sum())))
+        total = sum(len(f) for f in found)
+        rounds.append(
+            {
+                "simulated": search.simulated,
+                "failures": int(failed.sum()),
+                "failures_so_far": total,
+                "best_score_m": float(rho.min()),
+                "elite_score_m": float(np.quantile(rho, ELITE)),
+            }
+        )
+        if not quiet:
+            log(
+                f"falsify: {search.simulated}/{budget} scenarios, {total} failures, "
+                f"lowest robustness {rho.min():.1f} m, {time.perf_counter() - t0:.0f} s"
+            )
+    failures = pd.concat(found, ignore_index=True) if found else pd.DataFrame()
+    record = {
+        "campaign": str(campaign.path),
+        "property": prop,
+        "budget": budget,
+        "seed": seed,
+        "dimensions": list(search.space.dims),
+        "simulated": search.simulated,
+        "failures": len(failures),
+        "first_failure_after": int(failures["found_after"].min()) if len(failures) else None,
+        "tenth_failure_after": (
+            int(np.sort(failures["found_after"])[9]) if len(failures) >= 10 else None
+        ),
+        "rounds": rounds,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    _write(out, campaign, search, failures, record, quiet, log)
+    return record
+
+
+def _write(out: Path, campaign, search: Search, failures, record, quiet, log) -> None:
+    from verify.atomic import atomic_path
+    from verify.engine.campaign import load_campaign, rewrite_campaign
+    from verify.engine.runner import run_campaign
+
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "falsify.json") as tmp:
+        tmp.write_text(json.dumps(record, indent=2))
+    if failures.empty:
+        with atomic_path(out / "failures.md") as tmp:
+            tmp.write_text(f"# No failure found in {record['simulated']} scenarios\n")
+        return
+    failures = failures.sort_values("search_score_m").reset_index(drop=True)
+    names = [s.name for s in campaign.mission.sites]
+    failures["end_site_name"] = [names[i] if names else "" for i in failures["end_site"]]
+    keep = [c for c in search.space.columns(np.zeros((1, search.space.size)), [0])]
+    with atomic_path(out / "failures.parquet") as tmp:
+        failures[keep].to_parquet(tmp, index=False)
+    mission = os.path.relpath(campaign.mission.path, out.resolve())
+    rewrite_campaign(
+        campaign.path, out / "campaign.toml", mission, "failures.parquet", record["campaign"]
+    )
+    rerun = load_campaign(out / "campaign.toml")
+    run_campaign(rerun, out / "results", force=True, quiet=True, log=log)
+    again = pd.read_parquet(out / "results" / "scenarios").set_index("scenario_id")
+    again = again.loc[failures["scenario_id"]].reset_index()
+    score_again = score(again, record["property"], campaign.mission.hull_margin_m)
+    same = np.allclose(score_again, failures["search_score_m"].to_numpy(), atol=1e-6)
+    record["reproduced"] = bool(same and (again["outcome"] == failures["outcome"]).all())
+    with atomic_path(out / "falsify.json") as tmp:
+        tmp.write_text(json.dumps(record, indent=2))
+    with atomic_path(out / "failures.md") as tmp:
+        tmp.write_text(_markdown(failures, record))
+    if not record["reproduced"]:
+        raise RuntimeError(f"{out}/results: the failures found did not all fail again")
+
+
+def _markdown(failures: pd.DataFrame, record: dict) -> str:
+    lines = [
+        f"# {record['failures']} failures in {record['simulated']} simulated scenarios",
+        "",
+        f"First after {record['first_failure_after']} scenarios"
+        + (
+            f", the tenth after {record['tenth_failure_after']}"
+            if record["tenth_failure_after"]
+            else ""
+        )
+        + f". Reproduced by `sailverify run campaign.toml`: {record['reproduced']}.",
+        "",
+    ]
+    for site, group in failures.groupby("end_site_name", sort=False):
+        lines += [f"## {site or 'no site'}: {len(group)}", ""]
+        lines += ["| scenario | outcome | robustness (m) | wind from | speed (m/s) | replay |"]
+        lines += ["|---|---|---|---|---|---|"]
+        for r in group.head(20).itertuples():
+            lines.append(
+                f"| {r.scenario_id} | {r.outcome} | {r.search_score_m:.1f} | "
+                f"{r.wind_from_deg:.0f} | {r.wind_speed_mps:.2f} | "
+                f"`sailverify replay results --scenario {r.scenario_id}` |"
+            )
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,105 @@
+"""A campaign's scenario space as a unit cube, and product-Beta distributions on it.
+
+`verify.engine.campaign.sample_columns` draws every varied quantity of a scenario from
+one uniform number (a fixed value, lo + (hi - lo) u, or the choice at floor(u k)), the
+start from two (radius offset sqrt(u), angle 2 pi u) and the time its vane sticks from
+one (an exponential time by inversion). So a scenario is a point u of [0, 1]^D plus its
+id (which gives its noise: waves, wind shifts, sensor noise), and the campaign's own
+distribution is the uniform one on the cube. A search moves a distribution on the cube;
+a likelihood ratio against the campaign is 1 / its density.
+
+The distributions here are products of independent Beta(a_d, b_d) (Beta(1, 1): the
+campaign's), fitted by weighted moments, which is what the cross-entropy method needs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import betaln
+
+START = ("start radius", "start angle")
+STUCK = "vane stuck time"
+
+
+@dataclass(frozen=True)
+class Space:
+    """The varied quantities of a campaign, one cube dimension each."""
+
+    campaign: object
+    dims: tuple[str, ...]  # column names, then START and STUCK where they vary
+
+    @classmethod
+    def of(cls, campaign) -> Space:
+        d = campaign.dists
+        dims = [c for c, dist in d.items() if dist.kind != "fixed"]
+        if max(d["start_offset_m"].values) > 0:
+            dims += list(START)
+        if max(d["vane_stuck_rate_per_h"].values) > 0:
+            dims.append(STUCK)
+        return cls(campaign, tuple(dims))
+
+    @property
+    def size(self) -> int:
+        return len(self.dims)
+
+    def columns(self, u: np.ndarray, ids) -> dict[str, np.ndarray]:
+        """The scenario columns of points u ([n, D]) with these ids (noise)."""
+        u = np.clip(np.asarray(u, float), 0.0, np.nextafter(1.0, 0.0))
+        n = len(u)
+        at = {name: u[:, i] for i, name in enumerate(self.dims)}
+        out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
+        for col, dist in self.campaign.dists.items():
+            if dist.kind == "fixed":
+                out[col] = np.full(n, dist.values[0])
+            elif dist.kind == "uniform":
+                lo, hi = dist.values
+                out[col] = lo + (hi - lo) * at[col]
+            else:
+                k = np.minimum((at[col] * len(dist.values)).astype(int), len(dist.values) - 1)
+                out[col] = np.asarray(dist.values)[k]
+        r = out["start_offset_m"] * np.sqrt(at.get(START[0], np.zeros(n)))
+        a = 2.0 * math.pi * at.get(START[1], np.zeros(n))
+        sx, sy = self.campaign.mission.start
+        out["start_x_m"], out["start_y_m"] = sx + r * np.cos(a), sy + r * np.sin(a)
+        rate = out["vane_stuck_rate_per_h"] / 3600.0
+        e = -np.log1p(-at.get(STUCK, np.zeros(n)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out["vane_stuck_at_s"] = np.where(rate > 0, e / np.where(rate > 0, rate, 1.0), np.inf)
+        return out
+
+
+@dataclass
+class ProductBeta:
+    """Independent Beta(a_d, b_d) on each dimension of the cube."""
+
+    a: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def uniform(cls, d: int) -> ProductBeta:
+        return cls(np.ones(d), np.ones(d))
+
+    def sample(self, rng, n: int) -> np.ndarray:
+        return rng.beta(self.a, self.b, size=(n, len(self.a)))
+
+    def log_density(self, u) -> np.ndarray:
+        u = np.clip(np.asarray(u, float), 1e-12, 1 - 1e-12)
+        terms = (self.a - 1) * np.log(u) + (self.b - 1) * np.log1p(-u) - betaln(self.a, self.b)
+        return terms.sum(axis=1)
+
+    def fitted(self, u, weights, smoothing: float = 0.7, floor: float = 0.5) -> ProductBeta:
+        """The Beta whose weighted means and variances match u's (method of moments),
+        mixed with this one (``smoothing``: the new one's share); parameters kept at
+        least ``floor`` so that no dimension collapses onto a corner."""
+        w = np.asarray(weights, float)
+        w = w / w.sum()
+        m = np.clip(w @ u, 1e-3, 1 - 1e-3)
+        v = np.maximum(w @ (u - m) ** 2, 1e-5)
+        common = np.maximum(m * (1 - m) / v - 1.0, 1e-3)
+        a, b = np.maximum(m * common, floor), np.maximum((1 - m) * common, floor)
+        return ProductBeta(
+            smoothing * a + (1 - smoothing) * self.a, smoothing * b + (1 - smoothing) * self.b
+        )
