@@ -407,6 +407,46 @@ def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop
     return 1 if record["failures"] else 0
 
 
+@cli.command("estimate")
+@click.argument("campaign_file", metavar="CAMPAIGN", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for estimate.json and estimate.md (a results folder of the campaign: "
+    "its report then shows both figures).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["is"]),
+    default="is",
+    show_default=True,
+    help="Importance sampling with a cross-entropy proposal.",
+)
+@click.option("--budget", type=int, default=8192, show_default=True, help="Scenarios in all.")
+@click.option("--seed", type=click.IntRange(min=0, max=100), default=0, show_default=True)
+@click.option(
+    "--property",
+    "prop",
+    type=click.Choice(["any", "collision"]),
+    default="any",
+    show_default=True,
+    help="The failure whose probability is estimated.",
+)
+def estimate_command(campaign_file: Path, out: Path, method, budget, seed, prop):
+    """Estimate a small failure probability with far fewer scenarios than plain Monte Carlo."""
+    _use_all_cores()
+    from verify.engine.campaign import load_campaign
+    from verify.rare.estimate import estimate, markdown
+
+    if budget < 2:
+        raise InputError(COMMAND_LINE, "--budget", f"must be >= 2, got {budget}")
+    campaign = load_campaign(campaign_file)
+    result = estimate(campaign, out, budget, seed, prop, log=lambda m: click.echo(m, err=True))
+    click.echo(markdown(result), nl=False)
+    return 0
+
+
 @cli.command("export-c")
 @MISSION_ARG
 @click.option(

@@ -277,6 +277,8 @@ def analyze(folder, overrides=None) -> dict:
         alpha = 1.0 - s["confidence"]
         summary["outcomes"] = anytime_outcomes(summary["outcomes"], len(df), alpha)
         summary["sequential"] = manifest["sequential"]
+    if (folder / "estimate.json").exists():  # `sailverify estimate --out` this folder
+        summary["estimate"] = json.loads((folder / "estimate.json").read_text())
     with atomic_path(folder / "sites.parquet") as tmp:
         sites.to_parquet(tmp, index=False)
     with atomic_path(folder / "site_sectors.parquet") as tmp:
@@ -299,6 +301,14 @@ def summary_markdown(s: dict) -> str:
         "|---|---:|---:|",
     ]
     lines += [f"| {o} | {r['count']} | {pct(r)} |" for o, r in s["outcomes"].items()]
+    if "estimate" in s:
+        e = s["estimate"]
+        lines += [
+            "",
+            f"Importance-sampling estimate of the {e['property']} failure probability: "
+            f"{e['estimate']:.3g} [{e['lower']:.3g}, {e['upper']:.3g}] from {e['simulated']} "
+            "scenarios (`sailverify estimate`)",
+        ]
     lines += [
         "",
         "| site | verdict | entered | failures | failure rate [bounds] |",

@@ -31,6 +31,8 @@ from verify.rare.space import ProductBeta, Space
 
 ID_BASE = 1_000_000_000  # search scenarios' ids (their noise), clear of campaigns' own
 ELITE = 0.1
+NEAR = 32  # nearest misses kept (distinct noise ids)
+STEP = 0.03  # how far a near miss's parameters move (on the unit cube)
 PROPERTIES = ("any", "collision")
 
 
@@ -79,38 +81,55 @@ def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=
     rng = np.random.default_rng(seed)
     dist = ProductBeta.uniform(search.space.size)
     margin = campaign.mission.hull_margin_m
-    found, rounds, t0, next_id = [], [], time.perf_counter(), ID_BASE + seed * 10_000_000
+    found, rounds, t0, next_id = {}, [], time.perf_counter(), ID_BASE + seed * 10_000_000
+    near = {}  # the nearest misses: noise id -> (robustness, point of the cube)
     while search.simulated < budget:
         n = min(batch, budget - search.simulated)
-        u = dist.sample(rng, n)
-        ids = np.arange(next_id, next_id + n)
-        next_id += n
+        # half the round: the nearest misses again, each with its own noise and its
+        # parameters moved a little (common random numbers make robustness nearly
+        # continuous in them, so a near miss is often a step from a failure)
+        k = min(n // 2, len(near))
+        order = sorted(near, key=lambda i: near[i][0])
+        pick = np.array([order[j % max(len(order), 1)] for j in range(k)], dtype=np.int64)
+        moved = np.array([near[i][1] for i in pick]).reshape(k, search.space.size)
+        moved = np.clip(moved + rng.normal(0.0, STEP, moved.shape), 0.0, 1.0)
+        fresh = dist.sample(rng, n - k)
+        u = np.concatenate([moved, fresh])
+        ids = np.concatenate([pick, np.arange(next_id, next_id + n - k)]).astype(np.int64)
+        next_id += n - k
         table = search.run(u, ids)
         rho = score(table, prop, margin)
-        failed = rho < 0
-        if failed.any():
-            hit = table[failed].copy()
-            hit["search_score_m"] = rho[failed]
-            hit["found_after"] = search.simulated - n + 1 + np.flatnonzero(failed)
-            found.append(hit)
-        elite = failed if failed.sum() > ELITE * n else rho <= np.quantile(rho, ELITE)
-        dist = dist.fitted(u[elite], np.ones(int(elite.sum())))
-        total = sum(len(f) for f in found)
+        for j in range(n):
+            i = int(ids[j])
+            if rho[j] < 0 and (i not in found or rho[j] < found[i]["search_score_m"]):
+                row = table.iloc[j].to_dict()
+                first = found[i]["found_after"] if i in found else search.simulated - n + 1 + j
+                row.update(search_score_m=float(rho[j]), found_after=int(first))
+                found[i] = row  # one failure per noise id: its lowest robustness
+            elif i not in found and (i not in near or rho[j] < near[i][0]):
+                near[i] = (float(rho[j]), u[j])
+        keep = sorted((i for i in near if i not in found), key=lambda i: near[i][0])[:NEAR]
+        near = {i: near[i] for i in keep}
+        fresh_rho = rho[k:]
+        elite = fresh_rho <= np.quantile(fresh_rho, ELITE) if len(fresh_rho) else None
+        if elite is not None and elite.sum() > 1:
+            dist = dist.fitted(fresh[elite], np.ones(int(elite.sum())))
         rounds.append(
             {
                 "simulated": search.simulated,
-                "failures": int(failed.sum()),
-                "failures_so_far": total,
+                "failures": int((rho < 0).sum()),
+                "failures_so_far": len(found),
                 "best_score_m": float(rho.min()),
                 "elite_score_m": float(np.quantile(rho, ELITE)),
             }
         )
         if not quiet:
             log(
-                f"falsify: {search.simulated}/{budget} scenarios, {total} failures, "
+                f"falsify: {search.simulated}/{budget} scenarios, {len(found)} failures, "
                 f"lowest robustness {rho.min():.1f} m, {time.perf_counter() - t0:.0f} s"
             )
-    failures = pd.concat(found, ignore_index=True) if found else pd.DataFrame()
+    found = list(found.values())
+    failures = pd.DataFrame(found)
     record = {
         "campaign": str(campaign.path),
         "property": prop,

@@ -90,16 +90,35 @@ class ProductBeta:
         terms = (self.a - 1) * np.log(u) + (self.b - 1) * np.log1p(-u) - betaln(self.a, self.b)
         return terms.sum(axis=1)
 
-    def fitted(self, u, weights, smoothing: float = 0.7, floor: float = 0.5) -> ProductBeta:
+    def fitted(
+        self, u, weights, active=None, smoothing: float = 0.7, floor: float = 0.5, cap=50.0
+    ) -> ProductBeta:
         """The Beta whose weighted means and variances match u's (method of moments),
-        mixed with this one (``smoothing``: the new one's share); parameters kept at
-        least ``floor`` so that no dimension collapses onto a corner."""
+        mixed with this one (``smoothing``: the new one's share), on the ``active``
+        dimensions only (the others stay as they are); parameters at least ``floor`` (no
+        dimension collapses onto a corner) and a + b at most ``cap`` (none onto a point:
+        a proposal much narrower than the failure region misses part of it)."""
         w = np.asarray(weights, float)
         w = w / w.sum()
         m = np.clip(w @ u, 1e-3, 1 - 1e-3)
         v = np.maximum(w @ (u - m) ** 2, 1e-5)
-        common = np.maximum(m * (1 - m) / v - 1.0, 1e-3)
+        common = np.clip(m * (1 - m) / v - 1.0, 1e-3, cap)
         a, b = np.maximum(m * common, floor), np.maximum((1 - m) * common, floor)
-        return ProductBeta(
-            smoothing * a + (1 - smoothing) * self.a, smoothing * b + (1 - smoothing) * self.b
-        )
+        a = smoothing * a + (1 - smoothing) * self.a
+        b = smoothing * b + (1 - smoothing) * self.b
+        keep = np.zeros(len(a), bool) if active is None else ~np.asarray(active, bool)
+        return ProductBeta(np.where(keep, self.a, a), np.where(keep, self.b, b))
+
+
+def relevant(u, elite, q: ProductBeta, alpha: float = 0.01) -> np.ndarray:
+    """The dimensions along which the elite of a sample from q is not distributed as q
+    (Kolmogorov-Smirnov against q's marginal, at ``alpha``): the ones that matter for
+    failing at this level."""
+    from scipy.stats import beta, kstest
+
+    return np.array(
+        [
+            kstest(u[elite, d], beta(q.a[d], q.b[d]).cdf).pvalue < alpha
+            for d in range(u.shape[1])
+        ]
+    )

@@ -1,0 +1,128 @@
+"""The rare-failure benchmark (docs/rare-events.md): falsification and importance
+sampling against plain Monte Carlo on a mission that collides about once in 1000 runs.
+
+    .venv/bin/python benchmarks/rare_events.py PLAIN_DIR [--seeds 5] [--falsify-budget 4096]
+        [--estimate-budget 8192] [--campaign benchmarks/rare_mission/campaign.toml]
+
+PLAIN_DIR: a finished plain run of the campaign (`sailverify run CAMPAIGN --out DIR`, its
+100,000 scenarios). Plain Monte Carlo's scenarios to the first and to the tenth collision
+are read from it, its 100,000 scenarios cut into independent runs of 10,000 in id
+order (the median over them); falsify and estimate run once per seed (collisions only).
+Prints the two tables of the docs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from verify.analysis.stats import clopper_pearson
+
+EXE = str(Path(sys.executable).with_name("sailverify"))
+
+
+def plain_counts(folder: Path, run: int = 10_000):
+    d = pd.read_parquet(folder / "scenarios", columns=["scenario_id", "outcome"])
+    hit = (d.sort_values("scenario_id")["outcome"] == "collision").to_numpy()
+    first, tenth = [], []
+    for start in range(0, len(hit) - run + 1, run):
+        at = np.flatnonzero(hit[start : start + run]) + 1
+        first.append(at[0] if len(at) else math.inf)
+        tenth.append(at[9] if len(at) >= 10 else math.inf)
+    k, n = int(hit.sum()), len(hit)
+    return first, tenth, k, n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("plain", type=Path)
+    ap.add_argument("--campaign", default="benchmarks/rare_mission/campaign.toml")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--falsify-budget", type=int, default=4096)
+    ap.add_argument("--estimate-budget", type=int, default=8192)
+    a = ap.parse_args()
+    first, tenth, k, n = plain_counts(a.plain)
+    p = k / n
+    lo, hi = clopper_pearson(k, n)
+    falsified, estimates = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in range(a.seeds):
+            out = Path(tmp) / f"f{s}"
+            subprocess.run(
+                [
+                    EXE,
+                    "falsify",
+                    a.campaign,
+                    "--out",
+                    out,
+                    "--budget",
+                    str(a.falsify_budget),
+                    "--seed",
+                    str(s),
+                    "--property",
+                    "collision",
+                    "--quiet",
+                ],
+                check=False,
+                capture_output=True,
+            )
+            falsified.append(json.loads((out / "falsify.json").read_text()))
+            out = Path(tmp) / f"e{s}"
+            subprocess.run(
+                [
+                    EXE,
+                    "estimate",
+                    a.campaign,
+                    "--out",
+                    out,
+                    "--budget",
+                    str(a.estimate_budget),
+                    "--seed",
+                    str(s),
+                    "--property",
+                    "collision",
+                ],
+                check=True,
+                capture_output=True,
+            )
+            estimates.append(json.loads((out / "estimate.json").read_text()))
+    med = lambda v: float(np.median([x if x is not None else math.inf for x in v]))  # noqa: E731
+    print(f"plain Monte Carlo: {k} collisions in {n} scenarios: {p:.2e} [{lo:.2e}, {hi:.2e}]\n")
+    print("| | scenarios to the first collision | to the tenth |")
+    print("|---|---|---|")
+    print(
+        f"| plain Monte Carlo (median of {len(first)} runs of 10,000) | {med(first):.0f} "
+        f"| {med(tenth):.0f} |"
+    )
+    f1 = [r["first_failure_after"] for r in falsified]
+    f10 = [r["tenth_failure_after"] for r in falsified]
+    print(
+        f"| falsify (median of {a.seeds} seeds; each: {f1}, {f10}) | {med(f1):.0f} "
+        f"| {med(f10):.0f} |"
+    )
+    print(f"| ratio | {med(first) / med(f1):.1f} | {med(tenth) / med(f10):.1f} |\n")
+    print(
+        "| seed | estimate [95 %] | relative error | contains the plain rate "
+        "| plain MC for that relative error | fewer scenarios |"
+    )
+    print("|---|---|---|---|---|---|")
+    for s, r in enumerate(estimates):
+        re = r["relative_error"]
+        mc = (1 - p) / (p * re**2)
+        inside = r["lower"] <= p <= r["upper"]
+        print(
+            f"| {s} | {r['estimate']:.2e} [{r['lower']:.2e}, {r['upper']:.2e}] "
+            f"| {100 * re:.0f} % | {inside} | {mc:.0f} | {mc / r['simulated']:.1f} x |"
+        )
+
+
+if __name__ == "__main__":
+    main()

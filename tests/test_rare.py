@@ -1,0 +1,93 @@
+"""Falsification and importance sampling: falsified scenarios replay as failures, and
+the importance-sampling estimate agrees with a plain campaign of the same mission."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from campaign_files import tiny_campaign
+from clirun import run_cli
+
+from verify.engine.campaign import load_campaign, sample_columns
+from verify.rare.space import ProductBeta, Space
+
+FIXTURE = Path(__file__).parent / "fixtures" / "tiny_designed"
+D22 = 'name = "D22"\npoint = [870.0, 660.0]\nheadings_deg = [40.0, 330.0, 0.0]'
+
+
+def test_the_cube_maps_to_the_campaigns_own_sampling(tmp_path):
+    """The search's space is the campaign's: the same uniform numbers give the same
+    columns as `sample_columns` (here checked on the quantiles of a large sample)."""
+    campaign = load_campaign(tiny_campaign(tmp_path))
+    space = Space.of(campaign)
+    rng = np.random.default_rng(1)
+    cols = space.columns(ProductBeta.uniform(space.size).sample(rng, 4000), np.arange(4000))
+    drawn = sample_columns(campaign, np.arange(4000))
+    for c in ("wind_from_deg", "wind_speed_mps", "wave_p11", "compass_bias_deg"):
+        q = [0.1, 0.5, 0.9]
+        assert np.quantile(cols[c], q) == pytest.approx(np.quantile(drawn[c], q), rel=0.05, abs=2)
+    assert set(cols) == set(drawn)
+
+
+def test_falsified_scenarios_replay_as_failures(tmp_path, capsys):
+    c = tiny_campaign(tmp_path / "in")
+    out = tmp_path / "f"
+    code, stdout, err = run_cli(["falsify", c, "--out", out, "--budget", "128", "--quiet"], capsys)
+    assert code == 1, err  # failures found
+    record = json.loads((out / "falsify.json").read_text())
+    assert record["failures"] > 0 and record["reproduced"]
+    listed = pd.read_parquet(out / "failures.parquet")
+    assert len(listed) == record["failures"]
+    # a plain run of the written campaign fails in every one of them, as recorded
+    again = tmp_path / "again"
+    assert run_cli(["run", out / "campaign.toml", "--out", again, "--quiet"], capsys)[0] == 0
+    table = pd.read_parquet(again / "scenarios").set_index("scenario_id")
+    assert (table.loc[listed["scenario_id"], "outcome"] != "reached").all()
+    # and replay re-simulates any one of them alone, to the same end
+    sid = int(listed["scenario_id"].iloc[0])
+    code, text, err = run_cli(["replay", out / "results", "--scenario", str(sid)], capsys)
+    assert code == 0, err
+    outcome = table.loc[sid, "outcome"]
+    assert f"replay:   {outcome}" in text
+    assert "failures" in (out / "failures.md").read_text()
+
+
+@pytest.mark.parametrize("args", [["--budget", "0"], ["--property", "wet"]])
+def test_falsify_refuses_bad_options(tmp_path, capsys, args):
+    c = tiny_campaign(tmp_path / "in")
+    code, _, err = run_cli(["falsify", c, "--out", tmp_path / "f", *args], capsys)
+    assert code == 2 and err.count("\n") == 1 and not (tmp_path / "f").exists()
+
+
+def test_importance_sampling_agrees_with_a_plain_campaign(tmp_path, capsys):
+    """The designed tiny bay with one heading wrong enough to collide in a few runs in a
+    hundred: the estimate from 1024 scenarios, and its interval, against a plain campaign
+    of 2048 scenarios of the same mission (measured: plain 7.6 % [6.5, 8.9], estimate
+    7.2 % [6.0, 8.4])."""
+    folder = tmp_path / "m"
+    shutil.copytree(FIXTURE, folder)
+    mission = folder / "mission.toml"
+    text = mission.read_text()
+    assert D22 in text
+    mission.write_text(text.replace(D22, D22.replace("[40.0,", "[120.0,")))
+    shutil.copy(Path(__file__).parents[1] / "campaigns" / "tiny" / "campaign.toml", folder)
+    campaign = folder / "campaign.toml"
+    plain = tmp_path / "plain"
+    args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
+    assert run_cli([*args, "--quiet"], capsys)[0] == 0
+    code, out, err = run_cli(
+        ["estimate", campaign, "--out", plain, "--budget", "1024", "--property", "collision"],
+        capsys,
+    )
+    assert code == 0, err
+    r = json.loads((plain / "estimate.json").read_text())
+    p = r["plain"]
+    assert p["n"] == 2048 and p["failures"] > 10
+    assert r["lower"] <= p["rate"] <= r["upper"], (r["estimate"], r["lower"], r["upper"], p)
+    assert r["simulated"] == 1024 and r["adaptation_scenarios"] < 1024
+    # the folder's report shows it beside the plain figure
+    assert run_cli(["report", plain], capsys)[0] == 0
+    assert "Importance-sampling estimate" in (plain / "report" / "index.html").read_text()
