@@ -6,8 +6,8 @@ sampling against plain Monte Carlo on a mission that collides about once in 1000
 
 PLAIN_DIR: a finished plain run of the campaign (`sailverify run CAMPAIGN --out DIR`, its
 100,000 scenarios). Plain Monte Carlo's scenarios to the first and to the tenth collision
-are read from it, its 100,000 scenarios cut into independent runs of 10,000 in id
-order (the median over them); falsify and estimate run once per seed (collisions only).
+are read from it, its 100,000 scenarios cut into five independent runs of 20,000 in
+id order (the median over them); falsify and estimate run once per seed (collisions only).
 Prints the two tables of the docs.
 """
 
@@ -29,7 +29,7 @@ from verify.analysis.stats import clopper_pearson
 EXE = str(Path(sys.executable).with_name("sailverify"))
 
 
-def plain_counts(folder: Path, run: int = 10_000):
+def plain_counts(folder: Path, run: int = 20_000):
     d = pd.read_parquet(folder / "scenarios", columns=["scenario_id", "outcome"])
     hit = (d.sort_values("scenario_id")["outcome"] == "collision").to_numpy()
     first, tenth = [], []
@@ -99,7 +99,7 @@ def main() -> None:
     print("| | scenarios to the first collision | to the tenth |")
     print("|---|---|---|")
     print(
-        f"| plain Monte Carlo (median of {len(first)} runs of 10,000) | {med(first):.0f} "
+        f"| plain Monte Carlo (median of {len(first)} runs of 20,000) | {med(first):.0f} "
         f"| {med(tenth):.0f} |"
     )
     f1 = [r["first_failure_after"] for r in falsified]

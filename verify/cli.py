@@ -519,6 +519,11 @@ def map_extract(bbox: str, out: Path):
     type=click.IntRange(min=1),
     help="With --until-decided: the most scenarios to run (default: the campaign's).",
 )
+@click.option(
+    "--cluster",
+    metavar="ADDRESS",
+    help="Run the chunks on Ray: 'local' (start one here), 'auto' or HOST:PORT (connect).",
+)
 def run(
     campaign_file,
     out,
@@ -530,9 +535,21 @@ def run(
     quiet,
     until_decided,
     max_scenarios,
+    cluster,
 ):
     """Run a Monte Carlo campaign into a results folder (Parquet + manifest)."""
-    _use_all_cores()
+    if cluster is not None and until_decided:
+        raise InputError(
+            COMMAND_LINE,
+            "--cluster",
+            "not with --until-decided (the stopping rule needs the chunks in order)",
+        )
+    if cluster is None:
+        _use_all_cores()
+    else:
+        from verify.engine.cluster import require_ray
+
+        require_ray()
     from verify.analysis.summary import outcome_lines
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import run_campaign
@@ -553,6 +570,7 @@ def run(
         quiet=quiet,
         log=lambda m: click.echo(m, err=True),
         until_decided=until_decided,
+        cluster=cluster,
     )
     for line in outcome_lines(out, manifest):
         click.echo(line)

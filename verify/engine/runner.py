@@ -73,7 +73,14 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
 
 
 def run_campaign(
-    campaign, out, resume=False, force=False, quiet=False, log=print, until_decided=False
+    campaign,
+    out,
+    resume=False,
+    force=False,
+    quiet=False,
+    log=print,
+    until_decided=False,
+    cluster=None,
 ) -> dict:
     """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest.
 
@@ -81,6 +88,10 @@ def run_campaign(
     collision checks are decided by anytime-valid bounds (`verify.rare.sequential`),
     or at the campaign's number of scenarios; the folder is then complete with the
     scenarios run, and its manifest's "sequential" entry says how it was decided.
+
+    ``cluster``: a Ray address ("local", "auto", "HOST:PORT"): the chunks run as Ray
+    tasks there (`verify.engine.cluster`) and come back to this process, which writes
+    them; the manifest's "cluster" entry says where they ran.
 
     One writer at a time (``OUT/.lock``). A failed write (disk full, no permission) is an
     `InputError` naming the folder, with the parts written so far intact for ``--resume``;
@@ -91,7 +102,7 @@ def run_campaign(
         raise InputError(out, "--out", "exists and is not a folder")
     with R.hold_lock(out, log):
         try:
-            return _run_locked(campaign, out, resume, force, quiet, log, until_decided)
+            return _run_locked(campaign, out, resume, force, quiet, log, until_decided, cluster)
         except OSError as e:
             raise InputError(
                 out,
@@ -101,7 +112,9 @@ def run_campaign(
             ) from None
 
 
-def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=False) -> dict:
+def _run_locked(
+    campaign, out: Path, resume, force, quiet, log, until_decided=False, cluster=None
+) -> dict:
 
     from verify.engine import simulate as E
     from verify.missions.mission import compile_mission, write_geometry
@@ -154,24 +167,29 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=Fa
         _stop_if_asked()
         progress.chunk(ended, steps)
 
+    def write(chunk, table, tracks, run):
+        """A finished chunk into the folder: its parts, then the manifest that lists them."""
+        timings.setdefault("compile_s", run["compile_s"])
+        timings["engine_s"] = round(timings["engine_s"] + run["engine_s"], 3)
+        timings["boat_steps"] = int(timings["boat_steps"] + run["boat_steps"])
+        files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
+        files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
+        done.add(chunk)
+        manifest["chunks"]["done"] = sorted(done)
+        if look is not None:
+            manifest["sequential"] = look.add(table.column("outcome").to_pylist())
+        R.write_manifest(out, manifest)
+        progress.chunk_done(table.num_rows)
+        _stop_if_asked()
+
     try:
-        for chunk in todo:
+        if cluster is not None:
+            _on_cluster(cluster, campaign, todo, size, manifest, write, log)
+        for chunk in [] if cluster is not None else todo:
             if look is not None and look.decided:
                 break
             ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
-            table, tracks, run = engine.run(ids, on_segment=on_segment)
-            timings.setdefault("compile_s", run["compile_s"])
-            timings["engine_s"] = round(timings["engine_s"] + run["engine_s"], 3)
-            timings["boat_steps"] = int(timings["boat_steps"] + run["boat_steps"])
-            files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
-            files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
-            done.add(chunk)
-            manifest["chunks"]["done"] = sorted(done)
-            if look is not None:
-                manifest["sequential"] = look.add(table.column("outcome").to_pylist())
-            R.write_manifest(out, manifest)
-            progress.chunk_done(len(ids))
-            _stop_if_asked()
+            write(chunk, *engine.run(ids, on_segment=on_segment))
     except (KeyboardInterrupt, Stopped) as e:
         progress.close()
         code = e.code if isinstance(e, Stopped) else 130
@@ -191,6 +209,35 @@ def _run_locked(campaign, out: Path, resume, force, quiet, log, until_decided=Fa
     R.write_manifest(out, manifest)
     _warn_short_horizon(out, campaign, log)
     return manifest
+
+
+def _on_cluster(address, campaign, todo, size, manifest, write, log) -> None:
+    """Run the chunks of ``todo`` on a Ray cluster, writing each as it returns."""
+    from verify.engine import cluster
+
+    info = cluster.connect(address)
+    workers: dict = {}
+    manifest["cluster"] = {**info, "workers": workers}
+    log(f"cluster {address}: {info['nodes']} nodes, {info['cpus']} CPUs, {info['gpus']} GPUs")
+
+    def done(chunk, table, tracks, run, worker, elapsed):
+        name = f"{worker['host']}:{worker['pid']}"
+        w = workers.setdefault(name, {"devices": worker["devices"], "chunks": 0, "engine_s": 0.0})
+        w["chunks"] += 1
+        w["engine_s"] = round(w["engine_s"] + run["engine_s"], 3)
+        w["boat_steps"] = w.get("boat_steps", 0) + run["boat_steps"]
+        write(chunk, table, tracks, run)
+        steps = sum(v.get("boat_steps", 0) for v in workers.values())
+        log(
+            f"chunk {chunk} from {name}: {len(manifest['chunks']['done'])} of "
+            f"{manifest['chunks']['total']} chunks, {len(workers)} workers, "
+            f"{steps / max(elapsed, 1e-9) / 1e6:.2f} M boat-steps/s"
+        )
+
+    try:
+        cluster.run_chunks(campaign, todo, size, info, done)
+    finally:
+        cluster.shutdown(address)
 
 
 class ChunkEngine:

@@ -13,11 +13,14 @@ the 10 % quantile of the robustness (but not below 0), the next proposal the pro
 Beta fitted to the scenarios below it, weighted by their likelihood ratios; the
 adaptation ends when the level reaches 0 (failures are common under q) or after its
 share of the budget. The estimate then uses fresh scenarios only (the adaptation's are
-not reused, so the estimate is unbiased), from the defensive mixture 0.9 q + 0.1 p,
-whose likelihood ratio is at most 10 (Hesterberg 1995), so one unlucky scenario cannot
-dominate the estimate. The interval is the normal one from the weighted sample's
-standard error (its relative error and effective sample size are reported), and the
-plain Monte Carlo size with the same relative error, (1 - P) / (P re^2), beside it.
+not reused, so the estimate is unbiased), from the defensive mixture 0.8 q + 0.2 p,
+whose likelihood ratio is at most 5 (Hesterberg 1995), so one unlucky scenario cannot
+dominate the estimate. The interval is the wider of the normal one from the weighted
+sample's standard error and the estimate scaled by Garwood's exact Poisson interval on
+the number of failures sampled (with a few dozen failures the counting noise dominates
+and the normal interval alone is too narrow); the relative error and effective sample
+size are reported, and the plain Monte Carlo size with the same relative error,
+(1 - P) / (P re^2), beside them.
 """
 
 from __future__ import annotations
@@ -35,9 +38,27 @@ from verify.rare.falsify import ID_BASE, PROPERTIES, Search, score
 from verify.rare.space import ProductBeta, relevant
 
 LEVEL = 0.1  # the quantile of robustness each round aims below
-DEFENSIVE = 0.1  # share of the campaign's own distribution in the estimating proposal
+DEFENSIVE = 0.2  # share of the campaign's own distribution in the estimating proposal
 ADAPT_SHARE = 0.5  # the most of the budget the adaptation may use
 MAX_ROUNDS = 6
+# a + b of each Beta at most this (sd >= 0.1 of the range): a proposal much narrower than
+# the failure region misses part of it, and its rare heavy weights then hide from the
+# interval
+CAP = 20.0
+
+
+def _counting_interval(k: int, p_hat: float, confidence: float):
+    """The estimate scaled by Garwood's exact Poisson interval on its k failures: with
+    few failures sampled, the counting noise dominates and the normal interval is too
+    narrow, so the reported interval is the wider of the two."""
+    from scipy.stats import chi2
+
+    a = 1.0 - confidence
+    if k == 0:
+        return 0.0, math.inf
+    lo = chi2.ppf(a / 2, 2 * k) / (2 * k)
+    hi = chi2.ppf(1 - a / 2, 2 * k + 2) / (2 * k)
+    return p_hat * lo, p_hat * hi
 
 
 def _mixture_log_density(q: ProductBeta, u) -> np.ndarray:
@@ -85,7 +106,7 @@ def estimate(
             {"simulated": search.simulated, "level_m": level, "failures": int((rho < 0).sum())}
         )
         log(f"estimate: adapting, {search.simulated} scenarios, level {level:.1f} m")
-        q = q.fitted(u[below], w, active)
+        q = q.fitted(u[below], w, active, cap=CAP)
         if level == 0.0:
             break
     adapt = search.simulated
@@ -112,9 +133,10 @@ def estimate(
     z = norm.ppf(0.5 + confidence / 2)
     rel = se / p_hat if p_hat > 0 else math.inf
     ess = float(terms.sum() ** 2 / (terms**2).sum()) if fail.any() else 0.0
+    counted = _counting_interval(int(fail.sum()), p_hat, confidence)
     result = {
         "campaign": str(campaign.path),
-        "method": "importance sampling, cross-entropy proposal (product Beta), defensive 0.1",
+        "method": "importance sampling, cross-entropy proposal (product Beta), defensive 0.2",
         "property": prop,
         "budget": budget,
         "seed": seed,
@@ -122,8 +144,8 @@ def estimate(
         "standard_error": se,
         "relative_error": rel,
         "confidence": confidence,
-        "lower": max(0.0, p_hat - z * se),
-        "upper": p_hat + z * se,
+        "lower": min(max(0.0, p_hat - z * se), counted[0]),
+        "upper": max(p_hat + z * se, counted[1]),
         "failures_sampled": int(fail.sum()),
         "effective_sample_size": ess,
         "simulated": search.simulated,
@@ -148,8 +170,7 @@ def markdown(r: dict) -> str:
     lines = [
         "# Importance-sampling estimate of the failure probability",
         "",
-        f"failure: {'collision' if r['property'] == 'collision' else 'any failure'}; "
-        f"{r['method']}",
+        f"failure: {'collision' if r['property'] == 'collision' else 'any failure'}; {r['method']}",
         "",
         f"**{r['estimate']:.3g}** [{r['lower']:.3g}, {r['upper']:.3g}] "
         f"({100 * r['confidence']:g} %), relative error {100 * r['relative_error']:.1f} %, "
@@ -181,8 +202,10 @@ def _write(out: Path, result: dict) -> None:
     m = read_manifest(out) if (out / "manifest.json").exists() else None
     if m is not None and m.get("status") == "complete":
         df = read_scenarios(out, columns=["outcome"])
-        failed = df["outcome"] == "collision" if result["property"] == "collision" else (
-            df["outcome"] != "reached"
+        failed = (
+            df["outcome"] == "collision"
+            if result["property"] == "collision"
+            else (df["outcome"] != "reached")
         )
         lo, hi = clopper_pearson(int(failed.sum()), len(df), result["confidence"])
         result["plain"] = {

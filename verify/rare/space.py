@@ -117,8 +117,5 @@ def relevant(u, elite, q: ProductBeta, alpha: float = 0.01) -> np.ndarray:
     from scipy.stats import beta, kstest
 
     return np.array(
-        [
-            kstest(u[elite, d], beta(q.a[d], q.b[d]).cdf).pvalue < alpha
-            for d in range(u.shape[1])
-        ]
+        [kstest(u[elite, d], beta(q.a[d], q.b[d]).cdf).pvalue < alpha for d in range(u.shape[1])]
     )

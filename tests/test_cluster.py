@@ -1,0 +1,114 @@
+"""`run --cluster`: chunks as Ray tasks on a real local cluster (two worker processes,
+CPU only, started once for the module): the same table as a single process, a worker
+killed mid-run costs only its chunk, and without Ray the option is refused in one line."""
+
+import threading
+import time
+
+import pandas as pd
+import pytest
+from campaign_files import tiny_campaign
+from clirun import run_cli
+
+ray = pytest.importorskip("ray", reason="the cluster extra is not installed")
+psutil = pytest.importorskip("psutil")
+
+EDITS = [("chunk_size = 100", "chunk_size = 50")]  # 4 chunks of the tiny campaign
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory):
+    """The campaign run in one process, the table to compare with."""
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from verify.cli import main
+
+    folder = tmp_path_factory.mktemp("single")
+    c = tiny_campaign(folder / "in", EDITS)
+    with redirect_stdout(io.StringIO()), redirect_stderr(io.StringIO()):
+        try:
+            main(["run", str(c), "--out", str(folder / "out"), "--quiet"])
+        except SystemExit as e:
+            assert e.code == 0
+    return c, pd.read_parquet(folder / "out" / "scenarios").sort_values("scenario_id")
+
+
+def _table(folder):
+    return pd.read_parquet(folder / "scenarios").sort_values("scenario_id").reset_index(drop=True)
+
+
+def _same(a, b):
+    a, b = a.reset_index(drop=True), b.reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+
+
+def test_a_cluster_run_gives_the_single_process_table(cluster, single, tmp_path, capsys):
+    c, reference = single
+    code, out, err = run_cli(["run", c, "--out", tmp_path / "r", "--cluster", "auto"], capsys)
+    assert code == 0, err
+    _same(_table(tmp_path / "r"), reference)
+    import json
+
+    m = json.loads((tmp_path / "r" / "manifest.json").read_text())
+    assert m["cluster"]["cpus"] == 2 and m["cluster"]["workers"]
+    assert sum(w["chunks"] for w in m["cluster"]["workers"].values()) == 4
+    assert "workers" in err and "boat-steps/s" in err
+
+
+def _chunk_workers():
+    return [
+        p
+        for p in psutil.process_iter(["cmdline"])
+        if any("simulate_chunk" in part for part in (p.info["cmdline"] or []))
+    ]
+
+
+def test_a_worker_killed_mid_run_costs_only_its_chunk(cluster, single, tmp_path, capsys):
+    c, reference = single
+    result = {}
+
+    def go():  # the library call, as the CLI makes it (signal handlers need the main thread)
+        from verify.engine.campaign import load_campaign
+        from verify.engine.runner import run_campaign
+
+        try:
+            run_campaign(
+                load_campaign(c), tmp_path / "k", quiet=True, log=lambda m: None, cluster="auto"
+            )
+            result["ok"] = True
+        except Exception as e:  # noqa: BLE001  reported below
+            result["error"] = repr(e)
+
+    t = threading.Thread(target=go)
+    t.start()
+    killed = None
+    deadline = time.time() + 120
+    while killed is None and time.time() < deadline and t.is_alive():
+        busy = _chunk_workers()
+        if busy:
+            time.sleep(1.0)  # let it be well into its chunk
+            busy[0].kill()
+            killed = busy[0].pid
+        time.sleep(0.2)
+    t.join(timeout=600)
+    assert killed is not None, "no worker was seen running a chunk"
+    assert result.get("ok"), result
+    _same(_table(tmp_path / "k"), reference)
+
+
+def test_without_ray_the_option_is_refused(monkeypatch, tmp_path, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now fails
+    c = tiny_campaign(tmp_path / "in")
+    code, _, err = run_cli(["run", c, "--out", tmp_path / "o", "--cluster", "local"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "pip install -e '.[cluster]'" in err
+    assert not (tmp_path / "o").exists()
