@@ -33,9 +33,11 @@ def test_the_cube_maps_to_the_campaigns_own_sampling(tmp_path):
 
 
 def test_falsified_scenarios_replay_as_failures(tmp_path, capsys):
+    from verify.engine.runner import replay_scenario
+
     c = tiny_campaign(tmp_path / "in")
     out = tmp_path / "f"
-    code, stdout, err = run_cli(["falsify", c, "--out", out, "--budget", "128", "--quiet"], capsys)
+    code, stdout, err = run_cli(["falsify", c, "--out", out, "--budget", "8", "--quiet"], capsys)
     assert code == 1, err  # failures found
     record = json.loads((out / "falsify.json").read_text())
     assert record["failures"] > 0 and record["reproduced"]
@@ -46,12 +48,13 @@ def test_falsified_scenarios_replay_as_failures(tmp_path, capsys):
     assert run_cli(["run", out / "campaign.toml", "--out", again, "--quiet"], capsys)[0] == 0
     table = pd.read_parquet(again / "scenarios").set_index("scenario_id")
     assert (table.loc[listed["scenario_id"], "outcome"] != "reached").all()
-    # and replay re-simulates any one of them alone, to the same end
-    sid = int(listed["scenario_id"].iloc[0])
+    # and replay re-simulates each of them alone, to the same end
+    for sid in listed["scenario_id"]:
+        _, replayed, _, _, _ = replay_scenario(out / "results", int(sid))
+        assert replayed["outcome"] == table.loc[sid, "outcome"]
+        assert replayed["min_clearance_m"] == pytest.approx(table.loc[sid, "min_clearance_m"])
     code, text, err = run_cli(["replay", out / "results", "--scenario", str(sid)], capsys)
-    assert code == 0, err
-    outcome = table.loc[sid, "outcome"]
-    assert f"replay:   {outcome}" in text
+    assert code == 0 and f"replay:   {table.loc[sid, 'outcome']}" in text
     assert "failures" in (out / "failures.md").read_text()
 
 

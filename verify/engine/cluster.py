@@ -13,8 +13,8 @@ sailverify installed, not the campaign's files. Each worker process compiles the
 and the chunk program once and keeps them for the chunks that follow.
 
 Addresses: ``local`` starts a Ray instance on this machine for the run (as many workers
-as cores); ``auto`` connects to the cluster this machine is part of (``ray start``);
-``HOST:PORT`` to the head at that address.
+as cores; ``local:N``, N workers); ``auto`` connects to the cluster this machine is part
+of (``ray start``); ``HOST:PORT`` to the head at that address.
 """
 
 from __future__ import annotations
@@ -48,8 +48,11 @@ def connect(address: str) -> dict:
     if not ray.is_initialized():
         kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         try:
-            if address == "local":
-                ray.init(num_cpus=os.cpu_count() or 1, **kwargs)
+            if address == "local" or address.startswith("local:"):
+                n = address.partition(":")[2]
+                if n and not (n.isdigit() and int(n) > 0):
+                    raise InputError(COMMAND_LINE, "--cluster", f"local:N needs N >= 1: {address}")
+                ray.init(num_cpus=int(n) if n else (os.cpu_count() or 1), **kwargs)
             else:
                 ray.init(address=address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as e:
@@ -118,7 +121,7 @@ def run_chunks(campaign, todo, size: int, info: dict, on_done, progress=None):
 
 def shutdown(address: str) -> None:
     """Stop the Ray instance this run started (``local`` only)."""
-    if address == "local":
+    if address.startswith("local"):
         import ray
 
         ray.shutdown()
