@@ -393,8 +393,6 @@ def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop
     from verify.engine.campaign import load_campaign
     from verify.rare.falsify import falsify
 
-    if budget < 1:
-        raise InputError(COMMAND_LINE, "--budget", f"must be >= 1, got {budget}")
     campaign = load_campaign(campaign_file)
     record = falsify(
         campaign, out, budget, seed, prop, quiet, log=lambda m: click.echo(m, err=True)
@@ -439,8 +437,6 @@ def estimate_command(campaign_file: Path, out: Path, method, budget, seed, prop)
     from verify.engine.campaign import load_campaign
     from verify.rare.estimate import estimate, markdown
 
-    if budget < 2:
-        raise InputError(COMMAND_LINE, "--budget", f"must be >= 2, got {budget}")
     campaign = load_campaign(campaign_file)
     result = estimate(campaign, out, budget, seed, prop, log=lambda m: click.echo(m, err=True))
     click.echo(markdown(result), nl=False)

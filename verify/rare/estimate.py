@@ -162,7 +162,7 @@ def estimate(
         "rounds": rounds,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
-    _write(out, result)
+    _write(out, result, campaign.sha256)
     return result
 
 
@@ -191,16 +191,16 @@ def markdown(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write(out: Path, result: dict) -> None:
-    """estimate.json and estimate.md; in a results folder of the same campaign, with the
-    folder's own plain figure beside it (the report shows both)."""
+def _write(out: Path, result: dict, sha256: str) -> None:
+    """estimate.json and estimate.md; in a finished results folder of the same campaign
+    (same sha256), with the folder's own plain figure beside it (the report shows both)."""
     from verify.analysis.stats import clopper_pearson
     from verify.atomic import atomic_path
     from verify.engine.results import read_manifest, read_scenarios
 
     out.mkdir(parents=True, exist_ok=True)
     m = read_manifest(out) if (out / "manifest.json").exists() else None
-    if m is not None and m.get("status") == "complete":
+    if m is not None and m.get("status") == "complete" and m["campaign"]["sha256"] == sha256:
         df = read_scenarios(out, columns=["outcome"])
         failed = (
             df["outcome"] == "collision"
