@@ -112,3 +112,31 @@ def test_without_ray_the_option_is_refused(monkeypatch, tmp_path, capsys):
     code, _, err = run_cli(["run", c, "--out", tmp_path / "o", "--cluster", "local"], capsys)
     assert code == 2 and err.count("\n") == 1 and "pip install -e '.[cluster]'" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_design_candidates_score_the_same_on_the_cluster(cluster, tmp_path):
+    """The design search's judge: a batch of candidate lanes cut among the workers gives
+    the same per-lane results as in this process (what `design --cluster` relies on)."""
+    import numpy as np
+
+    from verify.design.command import _judge
+    from verify.design.evaluate import heading_table
+    from verify.engine.campaign import load_campaign
+    from verify.engine.cluster import JudgeOnCluster
+    from verify.missions.mission import compile_mission
+
+    campaign = load_campaign(tiny_campaign(tmp_path, EDITS))
+    cm = compile_mission(campaign.mission)
+    judge = _judge(cm, campaign, 99, 64)
+    lists = [list(s.headings_deg) for s in campaign.mission.sites]
+    other = [list(reversed(h)) for h in lists]  # a second candidate: every list reversed
+    tables = [heading_table(lists)] * 64 + [heading_table(other)] * 64
+    scenarios = np.concatenate([np.arange(64), np.arange(64)])
+    here = judge.run_here(tables, scenarios)
+    judge.executor = JudgeOnCluster("auto")
+    there = judge.run(tables, scenarios)
+    assert set(here) == set(there)
+    for k in here:
+        np.testing.assert_array_equal(here[k], there[k], err_msg=k)
+    assert judge.evaluations == 2 * 128
+    assert not np.array_equal(here["outcome"][:64], here["outcome"][64:])  # two candidates

@@ -574,6 +574,11 @@ def run(
 
 
 def _design_options(f):
+    f = click.option(
+        "--cluster",
+        metavar="ADDRESS",
+        help="Evaluate the candidates on Ray: 'local', 'auto' or HOST:PORT (see run).",
+    )(f)
     f = click.option("--force", is_flag=True, help="Replace what OUT holds.")(f)
     f = click.option("--quiet", is_flag=True, help="No progress on stderr.")(f)
     f = click.option(
@@ -595,8 +600,13 @@ def _design_options(f):
     return click.argument("campaign_file", metavar="CAMPAIGN", type=click.Path(path_type=Path))(f)
 
 
-def _design_run(what, campaign_file, out, budget_minutes, seed, quiet, force):
-    _use_all_cores()
+def _design_run(what, campaign_file, out, budget_minutes, seed, quiet, force, cluster):
+    if cluster is None:
+        _use_all_cores()
+    else:
+        from verify.engine.cluster import require_ray
+
+        require_ray()
     from verify.design import command
 
     _stop_on_signals()
@@ -608,6 +618,7 @@ def _design_run(what, campaign_file, out, budget_minutes, seed, quiet, force):
         quiet,
         force,
         log=lambda m: click.echo(m, err=True),
+        cluster=cluster,
     )
     v = result["validation"]
     r, c = v["reached"], v["collision"]
@@ -625,16 +636,16 @@ def _design_run(what, campaign_file, out, budget_minutes, seed, quiet, force):
 
 @cli.command("design")
 @_design_options
-def design_command(campaign_file, out, budget_minutes, seed, quiet, force):
+def design_command(campaign_file, out, budget_minutes, seed, quiet, force, cluster):
     """Design a mission's sites and headings with the engine in the loop."""
-    return _design_run("design", campaign_file, out, budget_minutes, seed, quiet, force)
+    return _design_run("design", campaign_file, out, budget_minutes, seed, quiet, force, cluster)
 
 
 @cli.command("repair")
 @_design_options
-def repair_command(campaign_file, out, budget_minutes, seed, quiet, force):
+def repair_command(campaign_file, out, budget_minutes, seed, quiet, force, cluster):
     """Repair a mission's unsafe sites (headings first, then splits), before and after."""
-    return _design_run("repair", campaign_file, out, budget_minutes, seed, quiet, force)
+    return _design_run("repair", campaign_file, out, budget_minutes, seed, quiet, force, cluster)
 
 
 @cli.command()

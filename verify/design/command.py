@@ -162,8 +162,34 @@ def _site_rates(folder: Path) -> dict:
     }
 
 
-def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, force=False, log=print):
-    """`sailverify design`: returns (exit code, design.json as a dict)."""
+def _on(judge, cluster):
+    """Evaluate the judge's batches on a Ray cluster (None: in this process)."""
+    if cluster is not None:
+        from verify.engine.cluster import JudgeOnCluster
+
+        judge.executor = JudgeOnCluster(cluster)
+    return judge
+
+
+def _off(cluster):
+    if cluster is not None:
+        from verify.engine.cluster import shutdown
+
+        shutdown(cluster)
+
+
+def design(
+    campaign_path,
+    out,
+    budget_minutes=15.0,
+    seed=None,
+    quiet=False,
+    force=False,
+    log=print,
+    cluster=None,
+):
+    """`sailverify design`: returns (exit code, design.json as a dict); ``cluster``: a Ray
+    address on which the search's candidates are evaluated."""
     from verify.design.search import Search, default_spacing, new_plan
 
     t0 = time.monotonic()
@@ -186,10 +212,13 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
         f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
     )
     plan = new_plan(sailor, points, given_lists)
-    judge = _judge(cm, campaign, search_seed, TRAINING_SCENARIOS)
+    judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
-    plan = search.run(plan)
+    try:
+        plan = search.run(plan)
+    finally:
+        _off(cluster)
     spent = time.monotonic() - t0
     names = None
     if given_names is not None:
@@ -212,8 +241,41 @@ def design(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     return (0 if result["pass"] else 1), report
 
 
-def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, force=False, log=print):
-    """`sailverify repair`: returns (exit code, design.json as a dict)."""
+def _repair_search(search, sailor, probe, points, given, names, m, log):
+    """Which sites are kept (entered by the training boats, no failure), then the search
+    from there: (plan, kept, failed)."""
+    from verify.design.search import new_plan
+
+    cost, res = search.evaluate(probe)
+    seed = search.judge.campaign.seed
+    # kept: the sites the training boats entered and none failed in (a site nobody
+    # entered is untested, not ok)
+    entered = np.any(res["time_in_site"] > 0, axis=0)
+    fixed = entered & ~search.failed_sites(probe, cost, res)
+    failed = search.failed_sites(probe, cost, res)
+    log(
+        f"repair: {m.name}: of {len(names)} sites, {int(fixed.sum())} are kept (entered, no "
+        f"failure in {TRAINING_SCENARIOS} training scenarios of seed {seed}), "
+        f"{int((~entered).sum())} were never entered; failures in "
+        + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
+    )
+    plan = new_plan(sailor, points, given, fixed)
+    # headings first; splitting only once no heading change helps (Search.run's order)
+    return search.run(plan), fixed, failed
+
+
+def repair(
+    campaign_path,
+    out,
+    budget_minutes=15.0,
+    seed=None,
+    quiet=False,
+    force=False,
+    log=print,
+    cluster=None,
+):
+    """`sailverify repair`: returns (exit code, design.json as a dict); ``cluster`` as
+    for `design`."""
     from verify.design.search import Search, new_plan
 
     t0 = time.monotonic()
@@ -227,26 +289,15 @@ def repair(campaign_path, out, budget_minutes=15.0, seed=None, quiet=False, forc
     points = np.array([s.point for s in m.sites], float)
     # which sites are ok, from the training scenarios (never the validation's)
     probe = new_plan(sailor, points, given)
-    judge = _judge(cm, campaign, search_seed, TRAINING_SCENARIOS)
+    judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(
         judge, sailor, deadline, log=(lambda s: None) if quiet else log, tune_controller=False
     )
-    cost, res = search.evaluate(probe)
-    # kept: the sites the training boats entered and none failed in (a site nobody
-    # entered is untested, not ok)
-    entered = np.any(res["time_in_site"] > 0, axis=0)
-    fixed = entered & ~search.failed_sites(probe, cost, res)
-    failed = search.failed_sites(probe, cost, res)
-    log(
-        f"repair: {m.name}: of {len(names)} sites, {int(fixed.sum())} are kept (entered, no "
-        f"failure in {TRAINING_SCENARIOS} training scenarios of seed {search_seed}), "
-        f"{int((~entered).sum())} were never entered; failures in "
-        + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
-    )
-    plan = new_plan(sailor, points, given, fixed)
-    # headings first; splitting only once no heading change helps (Search.run's order)
-    plan = search.run(plan)
+    try:
+        plan, fixed, failed = _repair_search(search, sailor, probe, points, given, names, m, log)
+    finally:
+        _off(cluster)
     spent = time.monotonic() - t0
     all_names = names + [f"R{i + 1}" for i in range(len(names), len(plan.points))]
     header = [

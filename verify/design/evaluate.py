@@ -50,6 +50,8 @@ class Judge:
     campaign: object
     cols: dict
     lane_block: int = 64
+    # runs a batch elsewhere (`verify.engine.cluster.JudgeOnCluster`): None, this process
+    executor: object = None
     evaluations: int = 0  # candidate-scenario runs so far
     engine_s: float = 0.0
     _compiled: dict = field(default_factory=dict)
@@ -69,7 +71,15 @@ class Judge:
         """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]),
         ``scenarios`` the row of ``cols`` of each lane, ``controller`` an optional list
         of {param: value} per lane. Returns a dict of per-lane arrays (outcome names,
-        end_time_s, ideal_time_s, time_in_site [lanes, S])."""
+        end_time_s, ideal_time_s, time_in_site [lanes, S]). With an ``executor``, the
+        lanes are split among its workers; a lane's result does not depend on the batch
+        it runs in (its noise is its scenario's), so the outcome is the same."""
+        if self.executor is not None:
+            return self.executor(self, tables, scenarios, controller)
+        return self.run_here(tables, scenarios, controller)
+
+    def run_here(self, tables, scenarios, controller=None):
+        """`run` in this process."""
         import jax
 
         from model.controller import make_lookup

@@ -125,3 +125,62 @@ def shutdown(address: str) -> None:
         import ray
 
         ray.shutdown()
+
+
+class JudgeOnCluster:
+    """The design search's evaluations on the cluster (`verify.design.evaluate.Judge`'s
+    executor): a batch of lanes is cut into one part per worker, each part runs in a
+    worker's own Judge (kept per campaign, given the current mission when its sites
+    change), and the parts' results are put back together in order."""
+
+    def __init__(self, address: str):
+        self.address = address
+        self.info = connect(address)
+        self._cm = (None, None)  # (the driver's CompiledMission, its object ref)
+
+    def __call__(self, judge, tables, scenarios, controller):
+        import numpy as np
+        import ray
+
+        if self._cm[0] is not judge.cm:  # sites moved or split: send the new mission once
+            self._cm = (judge.cm, ray.put(judge.cm))
+        setup = ray.put((judge.campaign, judge.cols, judge.lane_block))
+        parts = max(1, min(self.info["cpus"], len(scenarios) // judge.lane_block))
+        cuts = np.array_split(np.arange(len(scenarios)), parts)
+        task = _judge_task()
+        refs = [
+            task.remote(
+                setup,
+                self._cm[1],
+                [tables[i] for i in cut],
+                np.asarray(scenarios)[cut],
+                None if controller is None else [controller[i] for i in cut],
+            )
+            for cut in cuts
+            if len(cut)
+        ]
+        results = ray.get(refs)
+        judge.evaluations += len(scenarios)
+        judge.engine_s += sum(r.pop("_engine_s") for r in results)
+        return {k: np.concatenate([r[k] for r in results]) for k in results[0]}
+
+
+def _judge_task():
+    import ray
+
+    @ray.remote(max_retries=RETRIES, retry_exceptions=False)
+    def judge_lanes(setup, cm, tables, scenarios, controller):
+        from verify.design.evaluate import Judge
+
+        campaign, cols, block = setup
+        key = ("judge", campaign.sha256, campaign.seed)
+        if key not in _WORKER:
+            _WORKER[key] = Judge(cm, campaign, cols, lane_block=block)
+        judge = _WORKER[key]
+        judge.cm = cm
+        before = judge.engine_s
+        out = judge.run_here(tables, scenarios, controller)
+        out["_engine_s"] = judge.engine_s - before
+        return out
+
+    return judge_lanes
