@@ -140,3 +140,41 @@ def test_design_candidates_score_the_same_on_the_cluster(cluster, tmp_path):
         np.testing.assert_array_equal(here[k], there[k], err_msg=k)
     assert judge.evaluations == 2 * 128
     assert not np.array_equal(here["outcome"][:64], here["outcome"][64:])  # two candidates
+
+
+def test_a_driver_killed_mid_run_resumes_without_the_cluster(single, tmp_path):
+    """`sailverify run --cluster local:2` killed (SIGKILL) once its first chunk is
+    written: `run --resume` in one process finishes it, to the single-process table."""
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    c, reference = single
+    exe = str(Path(sys.executable).with_name("sailverify"))
+    out = tmp_path / "d"
+    cmd = [exe, "run", str(c), "--out", str(out), "--quiet", "--cluster", "local:2"]
+    driver = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and driver.poll() is None:
+        if list((out / "scenarios").glob("part-*.parquet")):
+            break
+        time.sleep(0.2)
+    assert driver.poll() is None, "the run ended before it could be killed"
+    # the driver and the Ray instance it started (its children), as a lost machine
+    lost = [driver.pid, *(p.pid for p in psutil.Process(driver.pid).children(recursive=True))]
+    for pid in lost:
+        try:
+            psutil.Process(pid).send_signal(signal.SIGKILL)
+        except psutil.NoSuchProcess:
+            pass
+    driver.wait()
+    parts = len(list((out / "scenarios").glob("part-*.parquet")))
+    assert 1 <= parts < 4
+    done = subprocess.run(
+        [exe, "run", str(c), "--out", str(out), "--resume", "--quiet"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    _same(_table(out), reference)
