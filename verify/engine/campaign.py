@@ -436,39 +436,56 @@ def sample_columns(campaign: Campaign, ids) -> dict[str, np.ndarray]:
             for k in rows.columns
         }
     keys = stream(scenario_keys(campaign.seed, ids), "params")
-    out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
-    order = [col for col, _ in QUANTITIES.values()] + [f"ctrl_{k}" for k in CONTROLLER_KEYS]
-    order += [col for col, _ in VANE_QUANTITIES.values()]
-    for q, column in enumerate(order):
-        if column not in campaign.dists:
-            continue
-        d = campaign.dists[column]
-        u = np.asarray(
-            jax.vmap(
-                lambda k, q=q: jax.random.uniform(jax.random.fold_in(k, q), dtype=jnp.float32)
-            )(keys),
-            dtype=np.float64,
-        )
-        if d.kind == "fixed":
-            v = np.full(u.shape, d.values[0])
-        elif d.kind == "uniform":
-            v = d.values[0] + (d.values[1] - d.values[0]) * u
-        else:
-            idx = np.minimum((u * len(d.values)).astype(int), len(d.values) - 1)
-            v = np.asarray(d.values)[idx]
-        out[column] = v
+    u = {}
+    for q, column in enumerate(_order()):
+        if column in campaign.dists:
+            u[column] = np.asarray(
+                jax.vmap(
+                    lambda k, q=q: jax.random.uniform(jax.random.fold_in(k, q), dtype=jnp.float32)
+                )(keys),
+                dtype=np.float64,
+            )
     vk = stream(scenario_keys(campaign.seed, ids), "vane")
-    e = -np.log1p(-np.asarray(jax.vmap(lambda k: jax.random.uniform(k))(vk), np.float64))
-    rate = out["vane_stuck_rate_per_h"] / 3600.0
-    with np.errstate(divide="ignore"):
-        out["vane_stuck_at_s"] = np.where(rate > 0.0, e / np.where(rate > 0, rate, 1.0), np.inf)
-    # The start: uniform in a disc of radius start_offset_m around the mission's start.
+    stuck = np.asarray(jax.vmap(lambda k: jax.random.uniform(k))(vk), np.float64)
     sk = stream(scenario_keys(campaign.seed, ids), "start")
     uv = np.asarray(
         jax.vmap(lambda k: jax.random.uniform(k, (2,), dtype=jnp.float32))(sk), dtype=np.float64
     )
-    r = out["start_offset_m"] * np.sqrt(uv[:, 0])
-    a = 2.0 * math.pi * uv[:, 1]
+    return columns_from_uniforms(campaign, ids, u, (uv[:, 0], uv[:, 1]), stuck)
+
+
+def _order() -> list[str]:
+    """The varied quantities in the fixed order of their draws."""
+    order = [col for col, _ in QUANTITIES.values()] + [f"ctrl_{k}" for k in CONTROLLER_KEYS]
+    return order + [col for col, _ in VANE_QUANTITIES.values()]
+
+
+def columns_from_uniforms(campaign: Campaign, ids, u: dict, start_u, stuck_u) -> dict:
+    """The scenario columns (file units) from numbers in [0, 1): ``u[column]`` for each
+    varied quantity (a fixed one needs none), ``start_u`` = (radius, angle) numbers of
+    the start and ``stuck_u`` the vane's. `sample_columns` draws them; the searches'
+    cube (`verify.rare.space`) gives them, so both map them the same way."""
+    n = len(ids)
+    out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
+    for column in _order():
+        if column not in campaign.dists:
+            continue
+        d = campaign.dists[column]
+        if d.kind == "fixed":
+            out[column] = np.full(n, d.values[0])
+        elif d.kind == "uniform":
+            out[column] = d.values[0] + (d.values[1] - d.values[0]) * u[column]
+        else:
+            idx = np.minimum((u[column] * len(d.values)).astype(int), len(d.values) - 1)
+            out[column] = np.asarray(d.values)[idx]
+    # the time the vane sticks: exponential at the scenario's rate, by inversion
+    e = -np.log1p(-np.asarray(stuck_u, np.float64))
+    rate = out["vane_stuck_rate_per_h"] / 3600.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["vane_stuck_at_s"] = np.where(rate > 0.0, e / np.where(rate > 0, rate, 1.0), np.inf)
+    # the start: uniform in a disc of radius start_offset_m around the mission's start
+    r = out["start_offset_m"] * np.sqrt(start_u[0])
+    a = 2.0 * math.pi * np.asarray(start_u[1])
     sx, sy = campaign.mission.start
     out["start_x_m"] = sx + r * np.cos(a)
     out["start_y_m"] = sy + r * np.sin(a)

@@ -14,11 +14,12 @@ campaign's), fitted by weighted moments, which is what the cross-entropy method 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import betaln
+
+from verify.engine.campaign import columns_from_uniforms
 
 START = ("start radius", "start angle")
 STUCK = "vane stuck time"
@@ -50,25 +51,9 @@ class Space:
         u = np.clip(np.asarray(u, float), 0.0, np.nextafter(1.0, 0.0))
         n = len(u)
         at = {name: u[:, i] for i, name in enumerate(self.dims)}
-        out = {"scenario_id": np.asarray(ids, dtype=np.int64)}
-        for col, dist in self.campaign.dists.items():
-            if dist.kind == "fixed":
-                out[col] = np.full(n, dist.values[0])
-            elif dist.kind == "uniform":
-                lo, hi = dist.values
-                out[col] = lo + (hi - lo) * at[col]
-            else:
-                k = np.minimum((at[col] * len(dist.values)).astype(int), len(dist.values) - 1)
-                out[col] = np.asarray(dist.values)[k]
-        r = out["start_offset_m"] * np.sqrt(at.get(START[0], np.zeros(n)))
-        a = 2.0 * math.pi * at.get(START[1], np.zeros(n))
-        sx, sy = self.campaign.mission.start
-        out["start_x_m"], out["start_y_m"] = sx + r * np.cos(a), sy + r * np.sin(a)
-        rate = out["vane_stuck_rate_per_h"] / 3600.0
-        e = -np.log1p(-at.get(STUCK, np.zeros(n)))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out["vane_stuck_at_s"] = np.where(rate > 0, e / np.where(rate > 0, rate, 1.0), np.inf)
-        return out
+        zero = np.zeros(n)
+        start = (at.get(START[0], zero), at.get(START[1], zero))
+        return columns_from_uniforms(self.campaign, ids, at, start, at.get(STUCK, zero))
 
 
 @dataclass
