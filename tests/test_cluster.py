@@ -13,6 +13,8 @@ from clirun import run_cli
 ray = pytest.importorskip("ray", reason="the cluster extra is not installed")
 psutil = pytest.importorskip("psutil")
 
+pytestmark = pytest.mark.xdist_group("cluster")  # one cluster per run (make test's loadgroup)
+
 EDITS = [("chunk_size = 100", "chunk_size = 50")]  # 4 chunks of the tiny campaign
 
 

@@ -731,17 +731,120 @@ def replay(folder, scenario, out, plot):
 
 
 def _stop_on_signals() -> None:
-    """SIGTERM and Ctrl-C ask a run to stop at its next safe point (between two parts),
-    with a resume hint; exit 128 + the signal's number."""
-    import signal
+    """SIGTERM and Ctrl-C stop a run between two parts, with a resume hint."""
+    from verify.engine.runner import stop_on_signals
 
-    from verify.engine.runner import request_stop
+    stop_on_signals()
 
-    def stop(signum, frame):
-        request_stop(128 + signum)
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+def _require_service():
+    try:
+        import fastapi  # noqa: F401
+        import httpx  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError as e:
+        raise InputError(
+            COMMAND_LINE,
+            "serve",
+            f"the service needs {e.name}: pip install -e '.[service]'",
+        ) from None
+
+
+@cli.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
+@click.option("--port", type=click.IntRange(0, 65535), default=8000, show_default=True)
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("sailverify-data"),
+    show_default=True,
+    help="Job store (SQLite) and results folders.",
+)
+@click.option(
+    "--workers", type=click.IntRange(min=1), default=1, show_default=True, help="Jobs at once."
+)
+@click.option("--cluster", metavar="ADDRESS", help="Run the jobs' chunks on Ray (see run).")
+@click.option(
+    "--token-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The write token (default: DATA/token, made and printed at first start).",
+)
+@click.option("--private", is_flag=True, help="Reads need the token too.")
+@click.option(
+    "--max-scenarios", type=click.IntRange(min=1), help="Most scenarios one job may ask for."
+)
+@click.option(
+    "--max-upload-mb", type=click.FloatRange(min=0.001), help="Most megabytes of files per job."
+)
+def serve(host, port, data, workers, cluster, token_file, private, max_scenarios, max_upload_mb):
+    """The verification service: submit campaigns over HTTP, watch them, read the reports."""
+    _require_service()
+    import dataclasses
+
+    import uvicorn
+
+    from verify.service.app import ServiceConfig, create_app, load_token
+    from verify.service.uploads import Limits
+
+    if cluster is not None:
+        from verify.engine.cluster import require_ray
+
+        require_ray()
+    token, made = load_token(data, token_file)
+    limits = Limits()
+    if max_scenarios is not None:
+        limits = dataclasses.replace(limits, scenarios=max_scenarios)
+    if max_upload_mb is not None:
+        b = int(max_upload_mb * 2**20)
+        limits = dataclasses.replace(limits, job_bytes=b, file_bytes=min(b, limits.file_bytes))
+    if made:
+        click.echo(f"write token (kept in {data / 'token'}): {token}", err=True)
+    config = ServiceConfig(data, token, private, workers, cluster, limits)
+    click.echo(f"sailverify serve: http://{host}:{port}/ (data in {data})", err=True)
+    uvicorn.run(create_app(config), host=host, port=port, log_level="warning")
+    return 0
+
+
+@cli.command("submit")
+@click.argument(
+    "campaign_file", metavar="CAMPAIGN", required=False, type=click.Path(path_type=Path)
+)
+@click.option("--server", required=True, help="The service's URL, e.g. http://127.0.0.1:8000.")
+@click.option(
+    "--shipped", metavar="NAME", help="Run a campaign folder shipped with the server instead."
+)
+@click.option(
+    "--token-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The server's token (default: $SAILVERIFY_TOKEN).",
+)
+@click.option("--scenarios", type=click.IntRange(min=1), help="Override the number of scenarios.")
+@click.option("--seed", type=click.IntRange(min=0, max=2**31 - 1), help="Override the seed.")
+@click.option("--wait", is_flag=True, help="Follow the job to its end (progress on stderr).")
+@click.option("--gate", is_flag=True, help="Wait, then gate the job (exit codes as gate's).")
+@click.option("--baseline", metavar="JOB", help="With --gate: a finished job to compare against.")
+def submit_command(
+    campaign_file, server, shipped, token_file, scenarios, seed, wait, gate, baseline
+):
+    """Send a campaign (with its mission and land files) to a `sailverify serve`."""
+    _require_service()
+    from verify.service.client import read_token, submit
+
+    if (campaign_file is None) == (shipped is None):
+        raise InputError(COMMAND_LINE, "CAMPAIGN", "give a campaign file or --shipped NAME")
+    if baseline is not None and not gate:
+        raise InputError(COMMAND_LINE, "--baseline", "only with --gate")
+    return submit(
+        server,
+        read_token(token_file),
+        campaign_file,
+        shipped,
+        scenarios,
+        seed,
+        wait=wait,
+        gate=gate,
+        baseline=baseline,
+    )
 
 
 @cli.command("verify-results")
@@ -778,21 +881,9 @@ def verify_results(folder):
 
 
 def _use_all_cores() -> None:
-    """One XLA host device per core, so that a chunk is sharded over all of them.
+    from verify.engine.cores import use_all_cores
 
-    Must run before JAX is first imported; the persistent cache avoids recompiling the
-    chunk function in every run.
-    """
-    import os
-
-    if "jax" in sys.modules:
-        return
-    n = os.cpu_count() or 1
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
-    cache = os.path.join(os.path.expanduser("~"), ".cache", "sailverify", "jax")
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+    use_all_cores()
 
 
 def _print_polar(table, no_go_deg: float, wind_speed: float) -> None:

@@ -81,8 +81,12 @@ def run_campaign(
     log=print,
     until_decided=False,
     cluster=None,
+    progress=None,
 ) -> dict:
     """Run (or finish) ``campaign`` into folder ``out``. Returns the manifest.
+
+    ``progress``: called as ``progress(done, total, steps_per_s)`` (scenarios, and boat-steps
+    per second so far) after every segment of a chunk, for watchers other than the bar.
 
     ``until_decided``: look after every chunk and stop once the gate's arrival and
     collision checks are decided by anytime-valid bounds (`verify.rare.sequential`),
@@ -102,7 +106,9 @@ def run_campaign(
         raise InputError(out, "--out", "exists and is not a folder")
     with R.hold_lock(out, log):
         try:
-            return _run_locked(campaign, out, resume, force, quiet, log, until_decided, cluster)
+            return _run_locked(
+                campaign, out, resume, force, quiet, log, until_decided, cluster, progress
+            )
         except OSError as e:
             raise InputError(
                 out,
@@ -113,7 +119,7 @@ def run_campaign(
 
 
 def _run_locked(
-    campaign, out: Path, resume, force, quiet, log, until_decided=False, cluster=None
+    campaign, out: Path, resume, force, quiet, log, until_decided=False, cluster=None, watch=None
 ) -> dict:
 
     from verify.engine import simulate as E
@@ -160,7 +166,7 @@ def _run_locked(
     R.write_manifest(out, manifest)
 
     todo = [c for c in range(n_chunks) if c not in done]
-    progress = _Progress(n, n - sum(min(size, n - c * size) for c in todo), quiet)
+    progress = _Progress(n, n - sum(min(size, n - c * size) for c in todo), quiet, watch)
     look = _Looks(campaign, out, done) if until_decided else None
 
     def on_segment(ended, steps):
@@ -384,6 +390,18 @@ def request_stop(code: int) -> None:
     _STOP["code"] = code
 
 
+def stop_on_signals() -> None:
+    """SIGTERM and Ctrl-C ask a run to stop at its next safe point (between two parts);
+    the run then raises `Stopped` with exit status 128 + the signal's number."""
+    import signal
+
+    def stop(signum, frame):
+        request_stop(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+
 def _stop_if_asked() -> None:
     code, _STOP["code"] = _STOP["code"], None
     if code is not None:
@@ -521,11 +539,12 @@ def _tracks_table(ids, samples, steps: int, dt: float) -> pa.Table:
 class _Progress:
     """A rich progress bar on stderr: scenarios done, boat-steps per second, ETA."""
 
-    def __init__(self, total: int, already: int, quiet: bool):
+    def __init__(self, total: int, already: int, quiet: bool, watch=None):
         self.total, self.base, self.current = total, already, 0
         self.steps_done, self.chunk_steps = 0, 0
         self.t0 = time.perf_counter()
-        self.bar = None
+        self.bar, self.watch = None, watch
+        self._tell()
         if quiet:
             return
         from rich.console import Console
@@ -552,18 +571,29 @@ class _Progress:
         self.task = self.bar.add_task("run", total=total, completed=already, rate="")
         self.bar.start()
 
+    def _rate(self) -> float:
+        steps = self.steps_done + self.chunk_steps
+        return steps / max(time.perf_counter() - self.t0, 1e-9)
+
+    def _tell(self):
+        if self.watch is not None:
+            self.watch(self.base + self.current, self.total, self._rate())
+
     def chunk(self, ended: int, steps: int):
         self.current, self.chunk_steps = ended, steps
+        self._tell()
         if self.bar is not None:
-            rate = (self.steps_done + steps) / max(time.perf_counter() - self.t0, 1e-9)
             self.bar.update(
-                self.task, completed=self.base + ended, rate=f"{rate / 1e6:.2f} M boat-steps/s"
+                self.task,
+                completed=self.base + ended,
+                rate=f"{self._rate() / 1e6:.2f} M boat-steps/s",
             )
 
     def chunk_done(self, n: int):
         self.base += n
         self.steps_done += self.chunk_steps
-        self.current = 0
+        self.current, self.chunk_steps = 0, 0
+        self._tell()
 
     def close(self):
         if self.bar is not None:
