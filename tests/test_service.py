@@ -259,6 +259,12 @@ def test_cancel_keeps_a_resumable_folder(server, inputs, reference):
     pd.testing.assert_frame_equal(_table(server, job_id), reference["table"])
     log = httpx.get(f"{server.url}/api/jobs/{job_id}/log").text
     assert "stopped:" in log  # the first process stopped between two chunks
+    # the comparison of two jobs: same campaign and seed, so paired, and no difference
+    r = httpx.get(server.url + "/api/compare", params={"a": reference["id"], "b": job_id})
+    assert r.status_code == 200, r.text
+    reached = r.json()["overall"]["arrival"]
+    assert r.json()["paired"] and reached["p_value"] == 1.0, reached
+    _error(httpx.get(server.url + "/api/compare", params={"a": job_id, "b": "nope"}), 404)
 
 
 def test_server_killed_mid_job_resumes_with_the_identical_table(tmp_path, inputs, reference):
