@@ -271,8 +271,10 @@ def test_server_killed_mid_job_resumes_with_the_identical_table(tmp_path, inputs
     data = tmp_path / "data"
     s = Server(data).start()
     job_id = _submit(s, inputs)
+    queued = _submit(s, inputs, scenarios="8")  # waits behind it (one worker)
     _wait(s, job_id, until=(), check=lambda j: _chunks_written(data, job_id) >= 1)
     assert _chunks_written(data, job_id) < 8
+    assert httpx.get(f"{s.url}/api/jobs/{queued}").json()["status"] == "queued"
     s.stop(signal.SIGKILL)  # no shutdown at all: the job's process gets its parent-death signal
     s2 = Server(data).start()
     try:
@@ -281,6 +283,8 @@ def test_server_killed_mid_job_resumes_with_the_identical_table(tmp_path, inputs
         assert job["status"] == "finished", job["error"]
         pd.testing.assert_frame_equal(_table(s2, job_id), reference["table"])
         assert "stopped:" in (data / "logs" / f"{job_id}.log").read_text()
+        # the queue was kept: the job that waited runs after it
+        assert _wait(s2, queued)["status"] == "finished"
     finally:
         s2.stop()
 
