@@ -43,32 +43,57 @@ def _tracks(folder: Path, ids=None) -> pd.DataFrame:
     )
 
 
-def coverage(folder, df, tracks):
-    fig = mission_map(folder / "mission", title="Coverage: where the boats sailed (all tracks)")
+def coverage(folder, manifest):
+    """Boat-time per cell of the fixed grid, from the folder's aggregates (every scenario,
+    whatever tracks were kept); a folder from before them: its tracks, all kept."""
+    from verify.engine.aggregates import read_aggregates
+
+    fig = mission_map(folder / "mission", title="Coverage: where the boats sailed (all scenarios)")
     ax = fig.axes[0]
-    x0, x1 = ax.get_xlim()
-    y0, y1 = ax.get_ylim()
-    h, xe, ye = np.histogram2d(
-        tracks["x_m"] / 1000, tracks["y_m"] / 1000, bins=160, range=[[x0, x1], [y0, y1]]
-    )
-    h = np.ma.masked_equal(h.T, 0)
+    agg = read_aggregates(folder, manifest)
+    if agg is not None:
+        h = agg["coverage"]
+        xe, ye = (e / 1000 for e in agg["edges"])
+        label = "boat-time per cell (s, log)"
+    else:
+        x0, x1 = ax.get_xlim()
+        y0, y1 = ax.get_ylim()
+        tracks = _tracks(folder)
+        h, xe, ye = np.histogram2d(
+            tracks["x_m"] / 1000, tracks["y_m"] / 1000, bins=160, range=[[x0, x1], [y0, y1]]
+        )
+        h = h.T
+        label = "track samples per cell (log)"
+    h = np.ma.masked_equal(h, 0)
+    low = float(h.min()) if h.count() else 1.0
     mesh = ax.pcolormesh(
         xe,
         ye,
         h,
-        norm=LogNorm(vmin=1, vmax=max(h.max(), 2)),
+        norm=LogNorm(vmin=low, vmax=max(float(h.max()) if h.count() else 0.0, 2 * low)),
         cmap="viridis",
         alpha=0.85,
         zorder=2,
         shading="auto",
     )
-    fig.colorbar(mesh, ax=ax, shrink=0.7, label="track samples per cell (log)")
+    fig.colorbar(mesh, ax=ax, shrink=0.7, label=label)
     return fig
 
 
-def failures(folder, df):
+def failures(folder, df, manifest):
+    """Where failures ended, over where the failing boats spent their time (aggregates)."""
+    from verify.engine.aggregates import read_aggregates
+
     fig = mission_map(folder / "mission", title="Where failures ended, by kind")
     ax = fig.axes[0]
+    agg = read_aggregates(folder, manifest)
+    if agg is not None and agg["coverage_failed"].any():
+        h = np.ma.masked_equal(agg["coverage_failed"], 0)
+        xe, ye = (e / 1000 for e in agg["edges"])
+        mesh = ax.pcolormesh(
+            xe, ye, h, norm=LogNorm(), cmap="Greys", alpha=0.5, zorder=2, shading="auto"
+        )
+        fig.colorbar(mesh, ax=ax, shrink=0.7, label="failing boats' time per cell (s, log)")
     for kind in ("collision", "escaped", "timeout", "numerical"):
         sel = df[df["outcome"] == kind]
         if len(sel):
@@ -261,8 +286,8 @@ def build(folder) -> Path:
     worst_fig, worst = worst_tracks(folder, df)
     figures = [
         ("site_safety.png", "Site safety map", site_safety(folder, sites, threshold)),
-        ("coverage.png", "Coverage heatmap", coverage(folder, df, _tracks(folder))),
-        ("failures.png", "Failure heatmap", failures(folder, df)),
+        ("coverage.png", "Coverage heatmap", coverage(folder, manifest)),
+        ("failures.png", "Failure heatmap", failures(folder, df, manifest)),
         ("success_polar.png", "Success rate against wind direction", success_polar(summary)),
         (
             "site_sectors.png",

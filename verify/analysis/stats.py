@@ -114,11 +114,13 @@ def cause_counts(df) -> dict:
     return {c: int((cause == c).sum()) for c in CAUSES}
 
 
-def site_table(df, tracks, names, settings):
-    """Per-site statistics and verdicts (one row per site, in order)."""
+def site_table(df, tracks, names, settings, switches=None):
+    """Per-site statistics and verdicts (one row per site, in order). ``switches``: heading
+    switches per site (the folder's aggregates), else counted from ``tracks``."""
     conf, thr = settings["confidence"], settings["threshold"]
     owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"])
-    switches = _switches_by_site(tracks, len(names))
+    if switches is None:
+        switches = _switches_by_site(tracks, len(names))
     cause = _causes(df)
     rows = []
     for i, name in enumerate(names):
@@ -153,17 +155,14 @@ def site_table(df, tracks, names, settings):
 
 
 def _switches_by_site(tracks: pd.DataFrame, n_sites: int) -> np.ndarray:
-    """Heading switches seen in the tracks (same site, new heading index), per site."""
-    out = np.zeros(n_sites)
+    """Heading switches seen in the tracks, per site (folders without aggregates)."""
+    from verify.engine.aggregates import switches_by_site
+
     if tracks.empty:
-        return out
-    t = tracks.sort_values(["scenario_id", "t_s"])
-    same = t["scenario_id"].to_numpy()[1:] == t["scenario_id"].to_numpy()[:-1]
-    site = t["site"].to_numpy()
-    hidx = t["heading_idx"].to_numpy()
-    switch = same & (site[1:] == site[:-1]) & (hidx[1:] != hidx[:-1]) & (site[1:] >= 0)
-    np.add.at(out, site[1:][switch], 1)
-    return out
+        return np.zeros(n_sites)
+    return switches_by_site(
+        tracks["scenario_id"], tracks["t_s"], tracks["site"], tracks["heading_idx"], n_sites
+    )
 
 
 def sector_matrix(df, owner, n_sites, width, confidence):
@@ -207,6 +206,7 @@ def analyze(folder, overrides=None) -> dict:
     from pathlib import Path
 
     from verify.atomic import atomic_path
+    from verify.engine.aggregates import read_aggregates
     from verify.engine.results import check_folder, read_scenarios, read_tracks, record_aggregates
 
     folder = Path(folder)
@@ -215,7 +215,9 @@ def analyze(folder, overrides=None) -> dict:
     df = read_scenarios(folder)
     names = manifest["mission"]["sites"]
     tracks = read_tracks(folder, df.loc[df["outcome"] == "timeout", "scenario_id"])
-    sites, owner = site_table(df, tracks, names, s)
+    agg = read_aggregates(folder, manifest)
+    switches = agg["switches"] if agg is not None else None
+    sites, owner = site_table(df, tracks, names, s, switches)
     matrix = sector_matrix(df, owner, len(names), s["sector_deg"], s["confidence"])
     overall = rate_table(df["outcome"], s["confidence"])
     sec = sectors(df["wind_from_deg"], s["sector_deg"])

@@ -97,6 +97,23 @@ DEFAULTS = {
 }
 
 
+TRACK_CHOICES = ("failures", "all", "none")
+TRACK_SAMPLE = 256  # "failures": about this many other scenarios keep their tracks too
+
+
+def tracked(choice: str, scenario_ids, failed, scenarios: int) -> np.ndarray:
+    """Which scenarios keep their tracks (bool per id): all, none, or every failing one
+    and the ids on a stride that gives TRACK_SAMPLE of the campaign's ``scenarios``
+    (a rule of the id alone, so the same whatever the chunks)."""
+    ids = np.asarray(scenario_ids, dtype=np.int64)
+    if choice == "all":
+        return np.ones(ids.shape, bool)
+    if choice == "none":
+        return np.zeros(ids.shape, bool)
+    stride = max(1, -(-int(scenarios) // TRACK_SAMPLE))
+    return np.asarray(failed, bool) | (ids % stride == 0)
+
+
 @dataclass(frozen=True)
 class Campaign:
     name: str
@@ -118,6 +135,9 @@ class Campaign:
     # explicit scenarios ([campaign] scenarios_file): one row per scenario, its id (which
     # gives its noise) and every sampled column; None: drawn from the distributions
     explicit: object = None
+    # which scenarios keep their tracks (TRACK_CHOICES): "failures" (every failing one and
+    # a fixed sample of TRACK_SAMPLE others), "all" or "none"
+    tracks: str = "failures"
 
     def positions(self, scenario_ids) -> np.ndarray:
         """Where scenarios of these ids are in the campaign's order (the runner's ids):
@@ -158,6 +178,7 @@ class Campaign:
             "dt_s": self.dt_s,
             "chunk_size": self.chunk_size,
             "record_every_s": self.record_every_s,
+            "tracks": self.tracks,
             "distributions": {k: d.describe() for k, d in self.dists.items()},
             "report": dict(self.report or {}),
             "gate": dict(self.gate or {}),
@@ -226,6 +247,7 @@ def load_campaign(
     dt = c.number("dt_s", 0.1, min=0.0, min_open=True, max=1.0)
     chunk = c.integer("chunk_size", 1024, min=1, max=1 << 20)
     record = c.number("record_every_s", 10.0, min=0.0, min_open=True)
+    tracks = c.string("tracks", "failures", choices=TRACK_CHOICES)
     c.done()
     if record < dt:
         raise c.error("record_every_s", f"must be at least dt_s ({dt:g})")
@@ -315,6 +337,7 @@ def load_campaign(
         gate,
         horizon_factor,
         explicit,
+        tracks,
     )
 
 

@@ -4,7 +4,10 @@
 OUT/manifest.json             resolved campaign and mission (hashes), seed, versions,
                               chunk status, timings
 OUT/scenarios/part-NNNNN.parquet  one row per scenario of chunk NNNNN
-OUT/tracks/part-NNNNN.parquet     track samples of chunk NNNNN
+OUT/tracks/part-NNNNN.parquet     track samples of chunk NNNNN (of the scenarios that
+                                  keep them: the campaign's ``tracks``)
+OUT/aggregates/part-NNNNN.parquet what the report needs of every track, counted from
+                                  chunk NNNNN before its tracks were cut (aggregates.py)
 OUT/mission/                  the compiled mission as the engine used it
 ```
 
@@ -39,7 +42,8 @@ from verify.errors import InputError
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
-SCENARIOS, TRACKS, MISSION = "scenarios", "tracks", "mission"
+SCENARIOS, TRACKS, MISSION, AGG = "scenarios", "tracks", "mission", "aggregates"
+PARTS = (SCENARIOS, TRACKS, AGG)  # the per-chunk parts; scenarios is written last
 # written after the run by `analyze` and `gate`, listed under the manifest's "aggregates"
 AGGREGATES = ("sites.parquet", "site_sectors.parquet", "summary.json", "summary.md")
 FORMAT = 2  # 2: the manifest lists every file with its rows, bytes and sha256
@@ -73,7 +77,7 @@ def write_part(folder: Path, kind: str, chunk: int, table: pa.Table) -> tuple[st
 
 def clean_temporaries(folder: Path) -> None:
     """Remove what a killed writer left: temporary files never renamed into place."""
-    for kind in (SCENARIOS, TRACKS, MISSION, "."):
+    for kind in (*PARTS, MISSION, "."):
         for p in (Path(folder) / kind).glob(".*.tmp"):
             p.unlink(missing_ok=True)
 
@@ -87,7 +91,7 @@ def done_chunks(manifest: dict) -> set[int]:
 def discard_unlisted(folder: Path, manifest: dict) -> list[str]:
     """Remove parts on disk that the manifest does not list (their chunk runs again)."""
     listed, gone = set(manifest.get("files", {})), []
-    for kind in (SCENARIOS, TRACKS):
+    for kind in PARTS:
         for p in sorted((Path(folder) / kind).glob("part-*.parquet")):
             if f"{kind}/{p.name}" not in listed:
                 p.unlink()
@@ -189,7 +193,7 @@ def check_folder(folder, complete: bool = True, hashes: bool = True) -> dict:
     for name, e in m["files"].items():
         verify_file(folder, name, e, hashes)
     listed = set(m["files"])
-    for kind in (SCENARIOS, TRACKS):
+    for kind in PARTS:
         for p in sorted((folder / kind).glob("part-*.parquet")):
             if f"{kind}/{p.name}" not in listed:
                 raise InputError(p, "part", "is not listed in the manifest (foreign or left over)")

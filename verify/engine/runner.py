@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from verify.engine import results as R
-from verify.engine.campaign import HORIZON_MARGIN
+from verify.engine.aggregates import chunk_aggregates, coverage_edges, coverage_grid
+from verify.engine.campaign import HORIZON_MARGIN, tracked
 from verify.errors import COMMAND_LINE, InputError, Stopped
 
 
@@ -31,7 +33,7 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
             )
         return set(), None
     if force:
-        for name in (R.SCENARIOS, R.TRACKS, R.MISSION, "report"):
+        for name in (*R.PARTS, R.MISSION, "report"):
             shutil.rmtree(out / name, ignore_errors=True)
         for name in R.AGGREGATES + (R.MANIFEST,):
             (out / name).unlink(missing_ok=True)
@@ -60,6 +62,12 @@ def _check_folder(out: Path, campaign, resume: bool, force: bool, log=print):
             "use another folder or --force to start over",
         )
     complete = manifest.get("status") == "complete"
+    if not complete and "aggregates_grid" not in manifest:
+        raise InputError(
+            out,
+            "--out",
+            "was started by an older sailverify (no aggregates): use another folder or --force",
+        )
     if not resume:
         what = "a finished" if complete else "an unfinished"
         hint = "--resume (does nothing)" if complete else "--resume to finish it"
@@ -160,9 +168,12 @@ def _run_locked(
         "versions": R.versions(),
         "chunks": {"total": n_chunks, "size": size, "lanes": n_lanes, "done": sorted(done)},
         "outcomes": list(E.OUTCOMES.values()),
+        "aggregates_grid": coverage_grid(cm.mission.area.bounds),
         "timings": timings,
         "files": files,
     }
+    edges = coverage_edges(manifest["aggregates_grid"])
+    sample_s = campaign.block_steps * campaign.dt_s
     R.write_manifest(out, manifest)
 
     todo = [c for c in range(n_chunks) if c not in done]
@@ -178,6 +189,13 @@ def _run_locked(
         timings.setdefault("compile_s", run["compile_s"])
         timings["engine_s"] = round(timings["engine_s"] + run["engine_s"], 3)
         timings["boat_steps"] = int(timings["boat_steps"] + run["boat_steps"])
+        ids = table.column("scenario_id").to_numpy()
+        failed = table.column("outcome").to_numpy(zero_copy_only=False) != "reached"
+        agg = chunk_aggregates(tracks, ids[failed], edges, len(cm.points), sample_s)
+        keep = ids[tracked(campaign.tracks, ids, failed, campaign.scenarios)]
+        sid = tracks.column("scenario_id")
+        tracks = tracks.filter(pc.is_in(sid, pa.array(keep).cast(sid.type)))
+        files.update([R.write_part(out, R.AGG, chunk, agg)])
         files.update([R.write_part(out, R.TRACKS, chunk, tracks)])
         files.update([R.write_part(out, R.SCENARIOS, chunk, table)])
         done.add(chunk)
