@@ -192,7 +192,7 @@ def test_a_full_disk_mid_run_is_one_line_and_resume_completes(finished, tmp_path
 
     def full(table, where, **kw):
         calls["n"] += 1
-        if calls["n"] == 3:  # tracks 0, scenarios 0, then tracks 1
+        if calls["n"] == 4:  # aggregates 0, tracks 0, scenarios 0, then aggregates 1
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(table, where, **kw)
 
