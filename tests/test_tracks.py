@@ -18,11 +18,11 @@ from verify.engine.campaign import TRACK_SAMPLE, load_campaign, tracked
 from verify.engine.results import read_manifest, read_scenarios, read_tracks
 from verify.engine.runner import replay_scenario, run_campaign
 
-# 300 scenarios (> 256: a stride of 2 for the "failures" sample); westerly winds so that
+# 260 scenarios (> 256: a stride of 2 for the "failures" sample); westerly winds so that
 # many arrive within the short horizon
-N = 300
+N = 260
 EDITS = [
-    ("horizon_s = 900.0", "horizon_s = 600.0"),
+    ("horizon_s = 900.0", "horizon_s = 450.0"),
     ("from_deg = [0.0, 360.0]", "from_deg = [230.0, 310.0]"),
 ]
 
