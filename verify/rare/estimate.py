@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import norm
 
 from verify.errors import COMMAND_LINE, InputError
-from verify.rare.falsify import ID_BASE, PROPERTIES, Search, score
+from verify.rare.falsify import ID_BASE, PROPERTIES, Search
 from verify.rare.space import ProductBeta, relevant
 
 LEVEL = 0.1  # the quantile of robustness each round aims below
@@ -78,19 +78,14 @@ def estimate(
         raise InputError(COMMAND_LINE, "--property", f"one of {', '.join(PROPERTIES)}")
     out = Path(out)
     batch = min(campaign.chunk_size, 256, budget)
-    search = Search(campaign, batch)
+    search = Search(campaign, batch, ID_BASE + 500_000_000 + seed * 10_000_000)
     rng = np.random.default_rng(seed)
-    margin = campaign.mission.hull_margin_m
-    next_id = ID_BASE + 500_000_000 + seed * 10_000_000
     q = ProductBeta.uniform(search.space.size)
     rounds, t0 = [], time.perf_counter()
 
     def draw(dist_sample, n):
-        nonlocal next_id
         u = dist_sample(n)
-        ids = np.arange(next_id, next_id + n)
-        next_id += n
-        return u, score(search.run(u, ids), prop, margin)
+        return u, search.scored(u, search.fresh_ids(n), prop)[1]
 
     # 1. adaptation: each round refits only the dimensions along which its elite differs
     # from the proposal it was drawn from (once in, a dimension stays in)

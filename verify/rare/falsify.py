@@ -45,9 +45,10 @@ def score(table: pd.DataFrame, prop: str, hull_margin_m: float) -> np.ndarray:
 
 
 class Search:
-    """The engine on explicit scenarios of one campaign, batch by batch."""
+    """The engine on explicit scenarios of one campaign, batch by batch; each scenario
+    drawn gets a fresh noise id from ``first_id`` on (ids nobody else uses)."""
 
-    def __init__(self, campaign, batch: int):
+    def __init__(self, campaign, batch: int, first_id: int):
         from verify.engine.runner import ChunkEngine
         from verify.missions.mission import compile_mission
 
@@ -57,11 +58,23 @@ class Search:
         self.engine = ChunkEngine(campaign, self.cm, batch)
         self.batch = batch
         self.simulated = 0
+        self.next_id = first_id
+
+    def fresh_ids(self, n: int) -> np.ndarray:
+        ids = np.arange(self.next_id, self.next_id + n, dtype=np.int64)
+        self.next_id += n
+        return ids
 
     def run(self, u, ids) -> pd.DataFrame:
         table, _, _ = self.engine.run(np.arange(len(ids)), cols=self.space.columns(u, ids))
         self.simulated += len(ids)
         return table.to_pandas()
+
+    def scored(self, u, ids, prop: str) -> tuple[pd.DataFrame, np.ndarray]:
+        """The scenarios at points ``u`` of the cube with noise ``ids``: their rows and
+        the robustness searched downhill (negative: a failure)."""
+        table = self.run(u, ids)
+        return table, score(table, prop, self.campaign.mission.hull_margin_m)
 
 
 def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=False, log=print):
@@ -73,15 +86,14 @@ def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=
     if prop not in PROPERTIES:
         raise InputError(COMMAND_LINE, "--property", f"one of {', '.join(PROPERTIES)}")
     batch = min(campaign.chunk_size, 256, budget)
-    search = Search(campaign, batch)
+    search = Search(campaign, batch, ID_BASE + seed * 10_000_000)
     if search.space.size == 0:
         raise InputError(
             campaign.path, "campaign", "nothing is varied: there is no space to search"
         )
     rng = np.random.default_rng(seed)
     dist = ProductBeta.uniform(search.space.size)
-    margin = campaign.mission.hull_margin_m
-    found, rounds, t0, next_id = {}, [], time.perf_counter(), ID_BASE + seed * 10_000_000
+    found, rounds, t0 = {}, [], time.perf_counter()
     near = {}  # the nearest misses: noise id -> (robustness, point of the cube)
     while search.simulated < budget:
         n = min(batch, budget - search.simulated)
@@ -95,10 +107,8 @@ def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=
         moved = np.clip(moved + rng.normal(0.0, STEP, moved.shape), 0.0, 1.0)
         fresh = dist.sample(rng, n - k)
         u = np.concatenate([moved, fresh])
-        ids = np.concatenate([pick, np.arange(next_id, next_id + n - k)]).astype(np.int64)
-        next_id += n - k
-        table = search.run(u, ids)
-        rho = score(table, prop, margin)
+        ids = np.concatenate([pick, search.fresh_ids(n - k)])
+        table, rho = search.scored(u, ids, prop)
         for j in range(n):
             i = int(ids[j])
             if rho[j] < 0 and (i not in found or rho[j] < found[i]["search_score_m"]):
