@@ -222,8 +222,8 @@ def create_app(config: ServiceConfig, start_jobs: bool = True):
     async def submit(request: Request):
         """Queue a campaign: multipart `campaign`, `mission`, `files` (repeated), or `shipped`;
         optional `scenarios`, `seed`."""
-        length = request.headers.get("content-length")
-        if length is None:
+        length = request.headers.get("content-length", "")
+        if not length.isdigit():
             raise Refused(411, "sailverify: error: upload: Content-Length: required")
         if int(length) > config.limits.job_bytes + 2**20:
             raise Refused(
@@ -231,7 +231,10 @@ def create_app(config: ServiceConfig, start_jobs: bool = True):
                 f"sailverify: error: upload: size: {length} bytes; at most "
                 f"{config.limits.job_bytes} for one job",
             )
-        form = await request.form(max_files=config.limits.files + 2, max_fields=16)
+        try:
+            form = await request.form(max_files=config.limits.files + 2, max_fields=16)
+        except HTTPException as e:  # a malformed body, too many parts
+            raise Refused(400, f"sailverify: error: upload: body: {e.detail}") from None
         try:
             known = {"campaign", "mission", "files", "shipped", "scenarios", "seed"}
             for key in form.keys():
