@@ -18,13 +18,14 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pandas as pd
+
+from verify.service.client import StatusLoad
 
 
 def _port() -> int:
@@ -69,33 +70,9 @@ def main() -> None:
         ids = [httpx.post(url + "/api/jobs", data=form, headers=auth).json()["id"] for _ in (0, 1)]
         while httpx.get(f"{url}/api/jobs/{ids[0]}").json()["status"] != "running":
             time.sleep(0.1)
-        latencies, errors, stop = [], [], threading.Event()
-        period = args.threads / args.rate
-
-        def client():
-            with httpx.Client(base_url=url, timeout=10) as c:
-                next_t = time.perf_counter()
-                while not stop.is_set():
-                    t = time.perf_counter()
-                    try:
-                        r = c.get(f"/api/jobs/{ids[0]}")
-                        if r.status_code != 200:
-                            errors.append(r.status_code)
-                    except httpx.HTTPError as e:
-                        errors.append(repr(e))
-                    latencies.append(time.perf_counter() - t)
-                    next_t += period
-                    time.sleep(max(0.0, next_t - time.perf_counter()))
-
-        threads = [threading.Thread(target=client) for _ in range(args.threads)]
-        t0 = time.perf_counter()
-        for t in threads:
-            t.start()
-        time.sleep(args.seconds)
-        stop.set()
-        for t in threads:
-            t.join()
-        wall = time.perf_counter() - t0
+        with StatusLoad(url, f"/api/jobs/{ids[0]}", args.rate, args.threads) as load:
+            time.sleep(args.seconds)
+        latencies, errors, wall = load.latencies, load.errors, load.seconds
         status = httpx.get(f"{url}/api/jobs/{ids[0]}").json()["status"]
         jobs = [_finish(url, i, auth) for i in ids]
         tables = [

@@ -1,11 +1,11 @@
 """The report: a purpose-built unsafe site is found, the page shows every figure."""
 
 import json
-import shutil
 import subprocess
 
 import pandas as pd
 import pytest
+from browser import CHROMIUM, FLAGS, NO_CHROMIUM
 from campaign_files import NORTH_SHORE, purpose_built, tiny_campaign, unfinished_copy
 from clirun import run_cli
 
@@ -75,23 +75,12 @@ def test_report_writes_page_figures_and_summaries(reported):
     assert "| outcome | count |" in md and summary["verdict"].upper() in md
 
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-@pytest.mark.skipif(
-    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it with apt-get)"
-)
+@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
 def test_page_renders_in_headless_chromium_with_every_image(reported, tmp_path):
     url = (reported / "report" / "index.html").as_uri()
     flags = [
         "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
+        *FLAGS,
         f"--user-data-dir={tmp_path / 'profile'}",
         "--virtual-time-budget=10000",
     ]

@@ -16,7 +16,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -27,13 +26,15 @@ httpx = pytest.importorskip("httpx", reason="the service extra: pip install -e '
 pytest.importorskip("fastapi", reason="the service extra: pip install -e '.[service]'")
 pytest.importorskip("uvicorn", reason="the service extra: pip install -e '.[service]'")
 
+from browser import CHROMIUM, FLAGS, NO_CHROMIUM  # noqa: E402
 from campaign_files import tiny_campaign  # noqa: E402
 from clirun import run_cli  # noqa: E402
+
+from verify.service.client import StatusLoad  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("service")  # one server per run (make test's loadgroup)
 
 TOKEN = "test-token-0123456789abcdef"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 # 64 scenarios in 8 chunks, westerly winds and a fair horizon (so that the gate can judge)
 SMALL = [
     ("scenarios = 200", "scenarios = 64"),
@@ -147,36 +148,15 @@ def server(tmp_path_factory):
 def reference(server, inputs):
     """A job run start to end while 200 status requests a second hammer the server."""
     job_id = _submit(server, inputs)
-    latencies, errors, stop = [], [], threading.Event()
-
-    def hammer():
-        with httpx.Client(base_url=server.url, timeout=10) as c:
-            while not stop.is_set():
-                t = time.perf_counter()
-                try:
-                    r = c.get(f"/api/jobs/{job_id}")
-                    if r.status_code != 200:
-                        errors.append(r.status_code)
-                except httpx.HTTPError as e:
-                    errors.append(repr(e))
-                latencies.append(time.perf_counter() - t)
-                time.sleep(max(0.0, 0.02 - (time.perf_counter() - t)))  # 50/s per thread
-
-    threads = [threading.Thread(target=hammer) for _ in range(4)]
-    t0 = time.time()
-    for t in threads:
-        t.start()
-    job = _wait(server, job_id)
-    stop.set()
-    for t in threads:
-        t.join()
+    with StatusLoad(server.url, f"/api/jobs/{job_id}", rate=200.0, threads=4) as load:
+        job = _wait(server, job_id)
     return {
         "id": job_id,
         "job": job,
         "table": _table(server, job_id),
-        "latencies": latencies,
-        "errors": errors,
-        "seconds": time.time() - t0,
+        "latencies": load.latencies,
+        "errors": load.errors,
+        "seconds": load.seconds,
     }
 
 
@@ -365,22 +345,11 @@ def test_private_server_needs_the_token_for_reads(tmp_path):
         s.stop()
 
 
-@pytest.mark.skipif(
-    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it with apt-get)"
-)
+@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
 def test_page_in_headless_chromium(server, inputs, tmp_path):
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (dev extra)")
-    flags = [
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-    ]
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=flags)
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             page.goto(server.url + "/")

@@ -151,3 +151,47 @@ def _follow(http, base, job_id, auth, echo, poll_s) -> dict:
         if job["status"] in ("finished", "failed", "cancelled"):
             return job
         time.sleep(poll_s)
+
+
+class StatusLoad:
+    """GET ``url + path`` at ``rate`` requests a second in all, from ``threads`` clients,
+    while the ``with`` block runs: a load check of a server. Afterwards ``latencies`` (s),
+    ``errors`` (status codes or exceptions) and ``seconds`` (how long it ran)."""
+
+    def __init__(self, url: str, path: str, rate: float = 200.0, threads: int = 4):
+        import threading
+
+        self.url, self.path, self.period = url, path, threads / rate
+        self.latencies, self.errors, self.seconds = [], [], 0.0
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._client) for _ in range(threads)]
+
+    def _client(self) -> None:
+        import httpx
+
+        with httpx.Client(base_url=self.url, timeout=10) as c:
+            next_t = time.perf_counter()
+            while not self._stop.is_set():
+                t = time.perf_counter()
+                try:
+                    r = c.get(self.path)
+                    if r.status_code != 200:
+                        self.errors.append(r.status_code)
+                except httpx.HTTPError as e:
+                    self.errors.append(repr(e))
+                self.latencies.append(time.perf_counter() - t)
+                next_t += self.period
+                time.sleep(max(0.0, next_t - time.perf_counter()))
+
+    def __enter__(self):
+        self._t0 = time.perf_counter()
+        for t in self._threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+        self.seconds = time.perf_counter() - self._t0
+        return False
