@@ -3,6 +3,9 @@
     .venv/bin/python benchmarks/throughput.py [--scenarios 4096] [--chunk-size 1024]
         [--seconds 60] [--memory] [--devices N]
 
+On a GPU (``pip install -e '.[gpu]'``; the device it runs on is printed), for instance
+``--scenarios 65536 --chunk-size 65536 --compare-chunks``.
+
 Prints useful boat-steps per second (scenario-steps of scenarios still sailing) for:
 
 * the engine: the shipped Brest Gulf campaign's scenarios in chunks, as `sailverify run`
@@ -89,6 +92,7 @@ def engine(n: int, chunk: int, sim_seconds: float):
     return {
         "lanes": lanes,
         "devices": len(devices),
+        "device": f"{devices[0].platform} ({devices[0].device_kind})",
         "compile_s": compile_s,
         "wall_s": wall,
         "useful_boat_steps": useful,
@@ -185,7 +189,8 @@ def main():
     e = engine(args.scenarios, args.chunk_size, args.seconds)
     print(
         f"engine    {e['rate'] / 1e6:8.2f} M boat-steps/s  {args.scenarios} scenarios in chunks"
-        f" of {args.chunk_size} ({e['lanes']} lanes) on {e['devices']} devices, float32,"
+        f" of {args.chunk_size} ({e['lanes']} lanes) on {e['devices']} {e['device']}"
+        f" devices, float32,"
         f" {args.seconds:g} s each, compile {e['compile_s']:.1f} s"
     )
     for chunk in args.compare_chunks:
