@@ -112,6 +112,15 @@ def test_aggregates_equal_a_count_from_every_track(runs):
     )
     np.testing.assert_array_equal(agg["switches"], sw)
     assert sw.sum() > 0  # the check can fail: switches happen in this campaign
+    # the timeouts' last-stretch sites: as the attribution from the tracks finds them
+    from verify.analysis.stats import attribute
+
+    timeouts = df["outcome"] == "timeout"
+    assert timeouts.sum() > 5 and agg["last_stretch_s"] == 600.0
+    by_tracks = attribute(df, tracks, 450.0, 600.0)
+    by_aggregates = attribute(df, pd.DataFrame(), 450.0, 600.0, last=agg["last_stretch"])
+    np.testing.assert_array_equal(by_aggregates, by_tracks)
+    assert set(agg["last_stretch"]) <= set(df.loc[timeouts, "scenario_id"])
     # and the other choices count the same
     for choice in ("failures", "none"):
         other = _agg(runs[choice][1])
@@ -127,10 +136,10 @@ def test_report_and_site_table_are_the_same_for_every_choice(runs, capsys):
         assert code == 0, err
         assert (folder / "report" / "coverage.png").stat().st_size > 10_000
         sites[choice] = pd.read_parquet(folder / "sites.parquet")
+    # the same, attribution of timeouts included (their last stretch is an aggregate)
+    assert sites["all"]["timeouts"].sum() > 0
     pd.testing.assert_frame_equal(sites["failures"], sites["all"])
-    # without tracks the switches and verdicts stay (from the aggregates and the table)
-    cols = ["name", "entered", "heading_switches_per_entry", "collisions"]
-    pd.testing.assert_frame_equal(sites["none"][cols], sites["all"][cols])
+    pd.testing.assert_frame_equal(sites["none"], sites["all"])
 
 
 def test_replay_works_for_a_scenario_whose_track_was_not_kept(runs):

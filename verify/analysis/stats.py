@@ -68,33 +68,29 @@ def sectors(wind_from_deg, width: float):
     return (np.floor(((np.asarray(wind_from_deg) + width / 2) % 360.0) / width) * width) % 360.0
 
 
-def attribute(df: pd.DataFrame, tracks: pd.DataFrame, horizon_s: float, last_stretch_s: float):
+def attribute(
+    df: pd.DataFrame, tracks: pd.DataFrame, horizon_s: float, last_stretch_s: float, last=None
+):
     """Site index each failed scenario's failure belongs to (-1: none or not a failure).
 
     A timeout belongs to the site it spent most of its last ``last_stretch_s`` in, before
-    its own horizon (the column horizon_s; ``horizon_s`` for folders without it)."""
+    its own horizon (the column horizon_s; ``horizon_s`` for folders without it): from
+    ``last`` ({id: site}, the folder's aggregates) when given, else from ``tracks``."""
+    from verify.engine.aggregates import last_stretch_sites
+
     site = np.full(len(df), -1, dtype=np.int64)
     at_end = df["outcome"].isin(["collision", "escaped"]).to_numpy()
     site[at_end] = df["end_site"].to_numpy()[at_end]
     timeout = (df["outcome"] == "timeout").to_numpy()
-    if timeout.any() and not tracks.empty:
+    if timeout.any() and (last is not None or not tracks.empty):
         ids = df.loc[timeout, "scenario_id"]
-        mine = tracks[tracks["scenario_id"].isin(ids) & (tracks["site"] >= 0)]
-        if "horizon_s" in df:
-            own = df.set_index("scenario_id")["horizon_s"]
-            ends = mine["scenario_id"].map(own).to_numpy()
-        else:
-            ends = horizon_s
-        last = mine[mine["t_s"].to_numpy() > ends - last_stretch_s]
-        modal = (
-            last.groupby(["scenario_id", "site"])
-            .size()
-            .reset_index(name="n")
-            .sort_values(["scenario_id", "n", "site"], ascending=[True, False, True])
-            .drop_duplicates("scenario_id")
-            .set_index("scenario_id")["site"]
-        )
-        mapped = ids.map(modal)
+        if last is None:
+            ends = df.loc[timeout, "horizon_s"] if "horizon_s" in df else horizon_s
+            ends = np.broadcast_to(np.asarray(ends, float), (len(ids),))
+            last = last_stretch_sites(
+                tracks["scenario_id"], tracks["t_s"], tracks["site"], ids, ends, last_stretch_s
+            )
+        mapped = ids.map(last)
         # a timeout with no track in its last stretch falls back to its end site
         fallback = df.loc[timeout, "end_site"]
         site[timeout] = np.where(mapped.isna(), fallback, mapped).astype(np.int64)
@@ -114,11 +110,12 @@ def cause_counts(df) -> dict:
     return {c: int((cause == c).sum()) for c in CAUSES}
 
 
-def site_table(df, tracks, names, settings, switches=None):
+def site_table(df, tracks, names, settings, switches=None, last=None):
     """Per-site statistics and verdicts (one row per site, in order). ``switches``: heading
-    switches per site (the folder's aggregates), else counted from ``tracks``."""
+    switches per site, ``last``: the timeouts' last-stretch sites (both from the folder's
+    aggregates), else counted from ``tracks``."""
     conf, thr = settings["confidence"], settings["threshold"]
-    owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"])
+    owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"], last)
     if switches is None:
         switches = _switches_by_site(tracks, len(names))
     cause = _causes(df)
@@ -214,10 +211,15 @@ def analyze(folder, overrides=None) -> dict:
     s = settings_from(manifest, overrides)
     df = read_scenarios(folder)
     names = manifest["mission"]["sites"]
-    tracks = read_tracks(folder, df.loc[df["outcome"] == "timeout", "scenario_id"])
     agg = read_aggregates(folder, manifest)
-    switches = agg["switches"] if agg is not None else None
-    sites, owner = site_table(df, tracks, names, s, switches)
+    switches, last, tracks = None, None, pd.DataFrame()
+    if agg is not None:
+        switches = agg["switches"]
+        if agg["last_stretch_s"] == s["last_stretch_s"]:
+            last = agg["last_stretch"]
+    if last is None:  # an older folder, or another last stretch: the timeouts' tracks
+        tracks = read_tracks(folder, df.loc[df["outcome"] == "timeout", "scenario_id"])
+    sites, owner = site_table(df, tracks, names, s, switches, last)
     matrix = sector_matrix(df, owner, len(names), s["sector_deg"], s["confidence"])
     overall = rate_table(df["outcome"], s["confidence"])
     sec = sectors(df["wind_from_deg"], s["sector_deg"])

@@ -10,6 +10,9 @@ full tracks before they are cut, and written as the chunk's part of
   scenarios / the failing ones; ``index`` = row * COVERAGE_BINS + column (row: y).
 - ``switches``: heading switches per site (same site, new heading index between two
   track samples); ``index`` = the site.
+- ``last_stretch_site``: for each timeout, the site it spent most of its last
+  ``last_stretch_s`` in (the campaign's, recorded in the manifest's ``aggregates_grid``),
+  where its failure is attributed; ``index`` = the scenario id, ``value`` = the site.
 
 The report and `analyze` read these, not the tracks, so their cost does not grow with
 what the tracks would have been. Sparse: only non-zero cells are written.
@@ -26,9 +29,14 @@ COVERAGE_BINS = 160
 COVERAGE_PAD = 0.05
 
 
-def coverage_grid(area_bounds) -> dict:
-    """The coverage grid of a mission, as the manifest records it."""
-    return {"bins": COVERAGE_BINS, "bounds": [float(v) for v in area_bounds]}
+def coverage_grid(area_bounds, last_stretch_s: float) -> dict:
+    """The coverage grid of a mission and the campaign's last stretch, as the manifest
+    records them."""
+    return {
+        "bins": COVERAGE_BINS,
+        "bounds": [float(v) for v in area_bounds],
+        "last_stretch_s": float(last_stretch_s),
+    }
 
 
 def coverage_edges(grid: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -54,11 +62,43 @@ def switches_by_site(scenario_id, t_s, site, heading_idx, n_sites: int) -> np.nd
     return out
 
 
+def last_stretch_sites(scenario_id, t_s, site, ids, ends, last_stretch_s: float) -> dict:
+    """{id: the site scenario ``id`` (of ``ids``, ending at ``ends`` s) spent most samples
+    in during its last ``last_stretch_s`` s (ties: the lowest site)}; an id with no sample
+    in a site there is left out."""
+    import pandas as pd
+
+    ids, ends = np.asarray(ids, np.int64), np.asarray(ends, np.float64)
+    if len(ids) == 0:
+        return {}
+    order = np.argsort(ids)
+    ids, ends = ids[order], ends[order]
+    sid, t, site = (np.asarray(a) for a in (scenario_id, t_s, site))
+    pos = np.clip(np.searchsorted(ids, sid), 0, len(ids) - 1)
+    mine = (ids[pos] == sid) & (site >= 0)
+    last = mine & (t > ends[pos] - last_stretch_s)
+    modal = (
+        pd.DataFrame({"scenario_id": sid[last], "site": site[last]})
+        .groupby(["scenario_id", "site"])
+        .size()
+        .reset_index(name="n")
+        .sort_values(["scenario_id", "n", "site"], ascending=[True, False, True])
+        .drop_duplicates("scenario_id")
+    )
+    return dict(zip(modal["scenario_id"].tolist(), modal["site"].tolist(), strict=True))
+
+
 def chunk_aggregates(
-    tracks: pa.Table, failed_ids, edges, n_sites: int, sample_s: float
+    tracks: pa.Table,
+    failed_ids,
+    edges,
+    n_sites: int,
+    sample_s: float,
+    timeouts=((), ()),
+    last_stretch_s: float = 600.0,
 ) -> pa.Table:
     """The aggregate rows of one chunk from its full tracks (one sample = ``sample_s`` of
-    boat-time) and the ids of its failing scenarios."""
+    boat-time), the ids of its failing scenarios and its timeouts' (ids, horizons in s)."""
     sid = tracks.column("scenario_id").to_numpy()
     x = tracks.column("x_m").to_numpy().astype(np.float64)
     y = tracks.column("y_m").to_numpy().astype(np.float64)
@@ -81,6 +121,16 @@ def chunk_aggregates(
     what += ["switches"] * len(sites)
     index.append(sites)
     value.append(sw[sites])
+    owner = last_stretch_sites(
+        sid,
+        tracks.column("t_s").to_numpy(),
+        tracks.column("site").to_numpy(),
+        *timeouts,
+        last_stretch_s,
+    )
+    what += ["last_stretch_site"] * len(owner)
+    index.append(np.fromiter(owner.keys(), np.int64, len(owner)))
+    value.append(np.fromiter(owner.values(), np.float64, len(owner)))
     return pa.table(
         {
             "what": pa.array(what, pa.string()),
@@ -93,7 +143,8 @@ def chunk_aggregates(
 def read_aggregates(folder, manifest: dict) -> dict | None:
     """The summed aggregates of a results folder, or None for a folder from before they
     existed (its tracks are all there). Keys: coverage, coverage_failed ([y, x] boat-time
-    in s), edges ((x, y) in m), switches ([site])."""
+    in s), edges ((x, y) in m), switches ([site]), last_stretch ({timeout id: site}, for
+    the manifest's ``last_stretch_s``), last_stretch_s."""
     import pandas as pd
 
     from verify.engine.results import AGG
@@ -121,4 +172,8 @@ def read_aggregates(folder, manifest: dict) -> dict | None:
         s = sums.loc["switches"]
         sw[s.index.to_numpy(dtype=np.int64)] = s.to_numpy()
     out["switches"] = sw
+    names = sums.index.get_level_values(0)
+    last = sums.loc["last_stretch_site"] if "last_stretch_site" in names else pd.Series(dtype=float)
+    out["last_stretch"] = {int(k): int(v) for k, v in last.items()}
+    out["last_stretch_s"] = grid.get("last_stretch_s")
     return out

@@ -168,7 +168,9 @@ def _run_locked(
         "versions": R.versions(),
         "chunks": {"total": n_chunks, "size": size, "lanes": n_lanes, "done": sorted(done)},
         "outcomes": list(E.OUTCOMES.values()),
-        "aggregates_grid": coverage_grid(cm.mission.area.bounds),
+        "aggregates_grid": coverage_grid(
+            cm.mission.area.bounds, (campaign.report or {}).get("last_stretch_s", 600.0)
+        ),
         "timings": timings,
         "files": files,
     }
@@ -190,8 +192,19 @@ def _run_locked(
         timings["engine_s"] = round(timings["engine_s"] + run["engine_s"], 3)
         timings["boat_steps"] = int(timings["boat_steps"] + run["boat_steps"])
         ids = table.column("scenario_id").to_numpy()
-        failed = table.column("outcome").to_numpy(zero_copy_only=False) != "reached"
-        agg = chunk_aggregates(tracks, ids[failed], edges, len(cm.points), sample_s)
+        outcome = table.column("outcome").to_numpy(zero_copy_only=False)
+        failed = outcome != "reached"
+        timeout = outcome == "timeout"
+        ends = table.column("horizon_s").to_numpy()[timeout]
+        agg = chunk_aggregates(
+            tracks,
+            ids[failed],
+            edges,
+            len(cm.points),
+            sample_s,
+            (ids[timeout], ends),
+            manifest["aggregates_grid"]["last_stretch_s"],
+        )
         keep = ids[tracked(campaign.tracks, ids, failed, campaign.scenarios)]
         sid = tracks.column("scenario_id")
         tracks = tracks.filter(pc.is_in(sid, pa.array(keep).cast(sid.type)))
