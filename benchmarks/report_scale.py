@@ -4,9 +4,9 @@ repeated chunks kept), then `report` timed on it, with its peak memory.
 
     python benchmarks/report_scale.py SOURCE_DIR N [--out DIR]
 
-SOURCE_DIR: a finished results folder (e.g. the demo's, made with the default
-``tracks = "failures"``). The made folder is a sound results folder (every part listed
-with its hash), only its scenarios repeat; it is not a campaign anyone ran.
+SOURCE_DIR: a finished results folder (e.g. the demo's). The made folder is a sound
+results folder (every part listed with its hash), only its scenarios repeat, and only the
+first copy of each chunk keeps its tracks; it is not a campaign anyone ran.
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ def build(source: Path, n: int, out: Path) -> None:
             t = pq.read_table(source / kind / R.part_name(s))
             if kind == R.SCENARIOS:
                 t = t.slice(0, rows)
+            if kind == R.TRACKS and c >= len(src_chunks):
+                t = t.slice(0, 0)  # the report reads tracks of a few picks only: spare the disk
             if "scenario_id" in t.column_names:
                 sid = t.column("scenario_id")
                 ids = pc.add(sid, pa.scalar(shift, sid.type))
