@@ -77,6 +77,7 @@ class Server:
                 pass
             assert self.proc.poll() is None, Path(self.log.name).read_text()
             time.sleep(0.1)
+        self.stop(signal.SIGKILL)  # leave no server behind a failed start
         raise AssertionError("the server did not answer within 30 s")
 
     def stop(self, sig=signal.SIGTERM):
