@@ -43,14 +43,12 @@ def _tracks(folder: Path, ids=None) -> pd.DataFrame:
     )
 
 
-def coverage(folder, manifest):
-    """Boat-time per cell of the fixed grid, from the folder's aggregates (every scenario,
-    whatever tracks were kept); a folder from before them: its tracks, all kept."""
-    from verify.engine.aggregates import read_aggregates
-
+def coverage(folder, agg):
+    """Boat-time per cell of the fixed grid, from the folder's aggregates ``agg`` (every
+    scenario, whatever tracks were kept); None (a folder from before them): its tracks,
+    all kept."""
     fig = mission_map(folder / "mission", title="Coverage: where the boats sailed (all scenarios)")
     ax = fig.axes[0]
-    agg = read_aggregates(folder, manifest)
     if agg is not None:
         h = agg["coverage"]
         xe, ye = (e / 1000 for e in agg["edges"])
@@ -80,13 +78,10 @@ def coverage(folder, manifest):
     return fig
 
 
-def failures(folder, df, manifest):
+def failures(folder, df, agg):
     """Where failures ended, over where the failing boats spent their time (aggregates)."""
-    from verify.engine.aggregates import read_aggregates
-
     fig = mission_map(folder / "mission", title="Where failures ended, by kind")
     ax = fig.axes[0]
-    agg = read_aggregates(folder, manifest)
     if agg is not None and agg["coverage_failed"].any():
         h = np.ma.masked_equal(agg["coverage_failed"], 0)
         xe, ye = (e / 1000 for e in agg["edges"])
@@ -284,10 +279,13 @@ def build(folder) -> Path:
     df = _scenarios(folder)
     threshold = summary["settings"]["threshold"]
     worst_fig, worst = worst_tracks(folder, df)
+    from verify.engine.aggregates import read_aggregates
+
+    agg = read_aggregates(folder, manifest)  # once, for both heatmaps
     figures = [
         ("site_safety.png", "Site safety map", site_safety(folder, sites, threshold)),
-        ("coverage.png", "Coverage heatmap", coverage(folder, manifest)),
-        ("failures.png", "Failure heatmap", failures(folder, df, manifest)),
+        ("coverage.png", "Coverage heatmap", coverage(folder, agg)),
+        ("failures.png", "Failure heatmap", failures(folder, df, agg)),
         ("success_polar.png", "Success rate against wind direction", success_polar(summary)),
         (
             "site_sectors.png",

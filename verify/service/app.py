@@ -417,24 +417,28 @@ def _int_field(value, name: str, lowest: int):
     return n
 
 
+async def _read(f, name: str, limits: U.Limits) -> bytes:
+    """An uploaded file's bytes, never more than the per-file limit held in memory."""
+    data = await f.read(limits.file_bytes + 1)
+    if len(data) > limits.file_bytes:
+        raise U.TooLarge(
+            "upload", name, f"{len(data)}+ bytes; at most {limits.file_bytes} per file"
+        )
+    return data
+
+
 async def _file(form, name: str, limits: U.Limits) -> bytes:
     f = form.get(name)
     if f is None or isinstance(f, str):
         raise InputError("upload", name, "missing: upload the file (or give `shipped`)")
-    data = await f.read(limits.file_bytes + 1)
-    if len(data) > limits.file_bytes:
-        raise U.TooLarge("upload", name, f"over {limits.file_bytes} bytes per file")
-    return data
+    return await _read(f, name, limits)
 
 
 async def _named_file(f, field: str, limits: U.Limits) -> tuple[str, bytes]:
     if f is None or isinstance(f, str):
         raise InputError("upload", field, "missing: upload the file (or give `shipped`)")
     name = U.check_name(f.filename or "", field)
-    data = await f.read(limits.file_bytes + 1)
-    if len(data) > limits.file_bytes:
-        raise U.TooLarge("upload", name, f"over {limits.file_bytes} bytes per file")
-    return name, data
+    return name, await _read(f, name, limits)
 
 
 def _export_scenarios(results: Path, path: Path) -> None:
