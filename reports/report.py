@@ -29,11 +29,6 @@ KIND_COLOURS = {
 }
 
 
-def _scenarios(folder: Path) -> pd.DataFrame:
-    parts = sorted((folder / "scenarios").glob("part-*.parquet"))
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
-
-
 def _tracks(folder: Path, ids=None) -> pd.DataFrame:
     parts = sorted((folder / "tracks").glob("part-*.parquet"))
     filters = [("scenario_id", "in", list(ids))] if ids is not None else None
@@ -264,24 +259,33 @@ def worst_tracks(folder, df, n=3):
 TEMPLATE = Path(__file__).with_name("report.html.j2")  # the page, a Jinja2 template
 
 
-def build(folder) -> Path:
-    """Write the report of ``folder`` (after `verify.analysis.stats.analyze`); returns the page."""
+def write_report(folder, overrides=None) -> tuple[dict, Path]:
+    """Statistics (`verify.analysis.stats.analyze`), then the report, of a finished
+    results folder, reading it once; returns the summary and the page."""
+    from verify.analysis.stats import analyze, load
+
+    loaded = load(folder)
+    summary = analyze(folder, overrides, loaded)
+    return summary, build(folder, loaded)
+
+
+def build(folder, loaded=None) -> Path:
+    """Write the report of ``folder`` (after `verify.analysis.stats.analyze`; ``loaded``:
+    the folder's `verify.analysis.stats.load`, when at hand); returns the page."""
     import jinja2
+
+    from verify.analysis.stats import load
 
     folder = Path(folder)
     out = folder / "report"
     out.mkdir(exist_ok=True)
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest, df, agg = loaded or load(folder)
     summary = json.loads((folder / "summary.json").read_text())
     mission = json.loads((folder / "mission" / "mission.json").read_text())
     sites = pd.read_parquet(folder / "sites.parquet")
     matrix = pd.read_parquet(folder / "site_sectors.parquet")
-    df = _scenarios(folder)
     threshold = summary["settings"]["threshold"]
     worst_fig, worst = worst_tracks(folder, df)
-    from verify.engine.aggregates import read_aggregates
-
-    agg = read_aggregates(folder, manifest)  # once, for both heatmaps
     figures = [
         ("site_safety.png", "Site safety map", site_safety(folder, sites, threshold)),
         ("coverage.png", "Coverage heatmap", coverage(folder, agg)),

@@ -656,14 +656,12 @@ def repair_command(campaign_file, out, budget_minutes, seed, quiet, force, clust
 )
 def report(folder, threshold, sector_deg):
     """Statistics, figures and an HTML report of a finished results folder."""
-    from reports.report import build
-    from verify.analysis.stats import analyze
+    from reports.report import write_report
 
     overrides = {
         k: v for k, v in (("threshold", threshold), ("sector_deg", sector_deg)) if v is not None
     }
-    summary = analyze(folder, overrides)
-    index = build(folder)
+    summary, index = write_report(folder, overrides)
     click.echo(
         f"verdict: {summary['verdict']}"
         + (f" (unsafe: {', '.join(summary['unsafe_sites'])})" if summary["unsafe_sites"] else "")

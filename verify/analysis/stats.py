@@ -23,6 +23,7 @@ upper bound is, ``ok`` otherwise.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -110,42 +111,61 @@ def cause_counts(df) -> dict:
     return {c: int((cause == c).sum()) for c in CAUSES}
 
 
+def visits(df, owner, n_sites) -> np.ndarray:
+    """[scenarios, sites] bool: the scenario entered the site (spent time in its cell, or
+    a failure attributed there: a boat can end in a cell its controller never switched to,
+    the site margin's hysteresis, and a failure there still counts it as entered)."""
+    visited = owner[:, None] == np.arange(n_sites)
+    for i in range(n_sites):  # a column at a time: no float copy of the whole table
+        visited[:, i] |= df[f"time_in_site_{i}_s"].to_numpy() > 0
+    return visited
+
+
+def _per_site(owner, selected, n_sites) -> np.ndarray:
+    """How many of the ``selected`` scenarios are attributed to each site."""
+    return np.bincount(owner[selected & (owner >= 0)], minlength=n_sites)[:n_sites]
+
+
 def site_table(df, tracks, names, settings, switches=None, last=None):
-    """Per-site statistics and verdicts (one row per site, in order). ``switches``: heading
-    switches per site, ``last``: the timeouts' last-stretch sites (both from the folder's
-    aggregates), else counted from ``tracks``."""
+    """Per-site statistics and verdicts (one row per site, in order), and each scenario's
+    site (`attribute`). ``switches``: heading switches per site, ``last``: the timeouts'
+    last-stretch sites (both from the folder's aggregates), else counted from ``tracks``."""
     conf, thr = settings["confidence"], settings["threshold"]
+    n_sites = len(names)
     owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"], last)
     if switches is None:
-        switches = _switches_by_site(tracks, len(names))
+        switches = _switches_by_site(tracks, n_sites)
     cause = _causes(df)
+    outcome = df["outcome"].to_numpy()
+    every = np.ones(len(df), bool)
+    entered = visits(df, owner, n_sites).sum(axis=0)
+    failures = _per_site(owner, every, n_sites)
+    by = {o: _per_site(owner, outcome == o, n_sites) for o in ("collision", "escaped", "timeout")}
+    by_cause = {c: _per_site(owner, cause == c, n_sites) for c in CAUSES}
+    lo, hi = clopper_pearson(failures, entered, conf)
     rows = []
     for i, name in enumerate(names):
+        n, k, collisions = int(entered[i]), int(failures[i]), int(by["collision"][i])
         time_col = df[f"time_in_site_{i}_s"]
-        # a boat can end in a cell its controller never switched to (the site margin's
-        # hysteresis): a failure there still counts it as entered
-        entered = int(((time_col > 0).to_numpy() | (owner == i)).sum())
-        mine = owner == i
-        k = int(mine.sum())
-        collisions = int((mine & (df["outcome"] == "collision").to_numpy()).sum())
-        lo, hi = clopper_pearson(k, entered, conf)
-        verdict = "unsafe" if collisions > 0 or lo > thr else ("marginal" if hi > thr else "ok")
+        verdict = (
+            "unsafe" if collisions > 0 or lo[i] > thr else ("marginal" if hi[i] > thr else "ok")
+        )
         rows.append(
             {
                 "site": i,
                 "name": name,
-                "entered": entered,
+                "entered": n,
                 "failures": k,
                 "collisions": collisions,
-                "escapes": int((mine & (df["outcome"] == "escaped").to_numpy()).sum()),
-                "timeouts": int((mine & (df["outcome"] == "timeout").to_numpy()).sum()),
-                "failure_rate": k / entered if entered else 0.0,
-                "failure_lower": float(lo),
-                "failure_upper": float(hi),
-                "median_time_s": float(time_col[time_col > 0].median()) if entered else 0.0,
-                "heading_switches_per_entry": switches[i] / entered if entered else 0.0,
+                "escapes": int(by["escaped"][i]),
+                "timeouts": int(by["timeout"][i]),
+                "failure_rate": k / n if n else 0.0,
+                "failure_lower": float(lo[i]),
+                "failure_upper": float(hi[i]),
+                "median_time_s": float(time_col[time_col > 0].median()) if n else 0.0,
+                "heading_switches_per_entry": switches[i] / n if n else 0.0,
                 "verdict": verdict,
-                **{f"cause_{c}": int((mine & (cause == c)).sum()) for c in CAUSES},
+                **{f"cause_{c}": int(by_cause[c][i]) for c in CAUSES},
             }
         )
     return pd.DataFrame(rows), owner
@@ -165,23 +185,24 @@ def _switches_by_site(tracks: pd.DataFrame, n_sites: int) -> np.ndarray:
 def sector_matrix(df, owner, n_sites, width, confidence):
     """Failure rate per (site, wind sector): failures attributed there over entries there."""
     sec = sectors(df["wind_from_deg"], width)
+    visited = visits(df, owner, n_sites)
     rows = []
     for s in np.arange(0.0, 360.0, width):
         in_sec = sec == s
+        entered = visited[in_sec].sum(axis=0)
+        failures = _per_site(owner, in_sec, n_sites)
+        lo, hi = clopper_pearson(failures, entered, confidence)
         for i in range(n_sites):
-            visited = (df[f"time_in_site_{i}_s"] > 0).to_numpy() | (owner == i)
-            entered = int((visited & in_sec).sum())
-            k = int(((owner == i) & in_sec).sum())
-            lo, hi = clopper_pearson(k, entered, confidence)
+            n, k = int(entered[i]), int(failures[i])
             rows.append(
                 {
                     "site": i,
                     "sector_deg": s,
-                    "entered": entered,
+                    "entered": n,
                     "failures": k,
-                    "failure_rate": k / entered if entered else math.nan,
-                    "failure_lower": float(lo),
-                    "failure_upper": float(hi),
+                    "failure_rate": k / n if n else math.nan,
+                    "failure_lower": float(lo[i]),
+                    "failure_upper": float(hi[i]),
                 }
             )
     return pd.DataFrame(rows)
@@ -196,22 +217,38 @@ def settings_from(manifest: dict, overrides=None) -> dict:
     return s
 
 
-def analyze(folder, overrides=None) -> dict:
-    """Statistics of a finished results folder; writes sites.parquet, summary.json and
-    summary.md there (atomically) and returns the summary."""
+class Loaded(NamedTuple):
+    """What a report reads of a results folder, read once for the statistics and the
+    figures: the manifest, the scenario table and the aggregates (None: an older folder)."""
+
+    manifest: dict
+    scenarios: pd.DataFrame
+    aggregates: dict | None
+
+
+def load(folder) -> Loaded:
+    """The folder's `Loaded`; refuses a damaged or unfinished folder (exit 2)."""
+    from verify.engine.aggregates import read_aggregates
+    from verify.engine.results import check_folder, read_scenarios
+
+    manifest = check_folder(folder)
+    return Loaded(manifest, read_scenarios(folder), read_aggregates(folder, manifest))
+
+
+def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
+    """Statistics of a finished results folder (``loaded``: its `load`, when at hand);
+    writes sites.parquet, summary.json and summary.md there (atomically) and returns the
+    summary."""
     import json
     from pathlib import Path
 
     from verify.atomic import atomic_path
-    from verify.engine.aggregates import read_aggregates
-    from verify.engine.results import check_folder, read_scenarios, read_tracks, record_aggregates
+    from verify.engine.results import read_tracks, record_aggregates
 
     folder = Path(folder)
-    manifest = check_folder(folder)  # refuses a damaged or unfinished folder (exit 2)
+    manifest, df, agg = loaded or load(folder)
     s = settings_from(manifest, overrides)
-    df = read_scenarios(folder)
     names = manifest["mission"]["sites"]
-    agg = read_aggregates(folder, manifest)
     switches, last, tracks = None, None, pd.DataFrame()
     if agg is not None:
         switches = agg["switches"]

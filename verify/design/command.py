@@ -144,11 +144,9 @@ def _validate(out: Path, log, quiet: bool, folder: str = "validation"):
 
 
 def _report(folder: Path) -> None:
-    from reports.report import build
-    from verify.analysis.stats import analyze
+    from reports.report import write_report
 
-    analyze(folder)
-    build(folder)
+    write_report(folder)
 
 
 def _site_rates(folder: Path) -> dict:

@@ -340,12 +340,19 @@ def read_scenarios(folder, columns=None):
     ``columns`` limits what is read (a million-row campaign need not be loaded whole).
     """
     import pandas as pd
+    import pyarrow.parquet as pq
 
     parts = sorted((Path(folder) / SCENARIOS).glob("part-*.parquet"))
     if not parts:
         return pd.DataFrame()
     cols = None if columns is None else ["scenario_id", *[c for c in columns if c != "scenario_id"]]
-    df = pd.concat([pd.read_parquet(p, columns=cols) for p in parts], ignore_index=True)
+    # one dataset read, then one conversion: a part at a time costs twice as much at 1,000
+    # parts (a million scenarios)
+    table = pq.ParquetDataset([str(p) for p in parts]).read(columns=cols)
+    df = table.to_pandas(split_blocks=True, self_destruct=True)  # no second copy
+    del table
+    if df["scenario_id"].is_monotonic_increasing:  # the parts in order: no sorted copy
+        return df
     return df.sort_values("scenario_id", ignore_index=True)
 
 

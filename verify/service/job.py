@@ -43,8 +43,7 @@ def run_job(data: Path, job_id: str, cluster: str | None = None) -> str:
 
 
 def _run(store: JobStore, data: Path, job: dict, cluster) -> str:
-    from reports.report import build
-    from verify.analysis.stats import analyze
+    from reports.report import write_report
     from verify.engine.runner import run_campaign, stop_on_signals
     from verify.service.uploads import load
 
@@ -74,8 +73,7 @@ def _run(store: JobStore, data: Path, job: dict, cluster) -> str:
             cluster=cluster,
             progress=progress,
         )
-        summary = analyze(results)
-        build(results)
+        summary, _ = write_report(results)
     except Stopped as e:
         cancelled = store.get(job_id)["cancel"]
         status = "cancelled" if cancelled else "queued"
