@@ -67,8 +67,14 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   the estimate goes the long way round (a gybe, not a tack): the short way led the boat
   into irons, and with no water speed the rudder cannot carry it through the wind. A
   later stall refreshes the estimate. After a stall the sheet is held at
-  ``irons_sheet`` (5 deg), which bears the bow away (see `sheet_command`), until the
-  bow is abeam of the estimate or for one stall window.
+  ``irons_sheet`` (0 deg: hauled flat), which bears the bow away (see `sheet_command`),
+  until the bow is ``irons_clear`` (45 deg) off the estimate or for one stall window.
+  Hauled flat, the sail draws however near the wind the bow lies: a boat that its rudder
+  steered to within a few degrees of head to wind before it lost way (in calm water, with
+  a heading equal to the wind's direction, exactly there) is turned off the wind; with a
+  5 deg sheet the sail stayed slack within 5 deg of the wind and such a boat stayed for
+  good. Past 45 deg off the wind the flat sail spins the boat on towards dead downwind (it
+  only turns, it does not drive), so the search's trim takes over there.
   And at a heading change (a new site, or a failed check) a heading less than
   ``irons_skip`` (30 deg) from the estimate is skipped: the next one in the list's order
   is taken, unless every heading of the site is that near. ``irons_memory`` 0 turns all
@@ -167,7 +173,8 @@ class ControllerParams(NamedTuple):
     sail_keep: float = deg_to_rad(20.0)  # a new target this close keeps the trim (rad)
     rudder_ki: float = 0.0  # integral gain (rad of rudder per rad s of error); 0: off
     irons_memory: float = 0.0  # after a stall, turn away from it this long (s); 0: off
-    irons_sheet: float = deg_to_rad(5.0)  # sheet held for a stall window after one (rad)
+    irons_sheet: float = 0.0  # sheet held for a stall window after one (rad): hauled flat
+    irons_clear: float = deg_to_rad(45.0)  # ... or until the bow is this far off the wind (rad)
     irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
 
 
@@ -291,8 +298,8 @@ def sheet_command(cs: ControllerState, cp: ControllerParams):
     """The sheet the search holds in its current phase (rad).
 
     While bearing away (for at most one stall window after the boat was found with no way
-    on, until the bow is abeam of where it was), ``irons_sheet``: the sail draws as soon
-    as the bow is more than that off the wind, and with the sheet that tight its torque
+    on, until the bow is ``irons_clear`` off where it was), ``irons_sheet``: the sail draws
+    as soon as the bow is more than that off the wind, and with the sheet that tight its torque
     turns the bow away from the wind and gives the boat way (with a loose sheet the sail
     is slack over a wider angle, and where it draws it turns the bow up into the wind).
 
@@ -502,8 +509,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
     upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
     known = upwind_age < cp.irons_memory
-    abeam = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > 0.5 * jnp.pi)
-    bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~abeam
+    clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
+    bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
     switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
     heading_idx = jnp.where(

@@ -273,11 +273,11 @@ def controller_step(c, r, table, cp, dt):
         c["check_x"], c["check_y"] = gx, gy
     if restart or window_due:
         c["stall_t"], c["stall_x"], c["stall_y"] = 0.0, gx, gy
-    abeam = r["compass_ok"] and abs(_wrap(r["compass"] - c["upwind"])) > 0.5 * math.pi
+    clear = r["compass_ok"] and abs(_wrap(r["compass"] - c["upwind"])) > cp["irons_clear"]
     c["bearing_away"] = (
         (no_way or c["bearing_away"])
         and c["upwind_age"] < cp["stall_window"]
-        and not abeam
+        and not clear
         and cp["irons_memory"] > 0.0
     )
     old_target = headings[old_site][c_heading_before] if old_site >= 0 else None

@@ -200,6 +200,7 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         irons_memory=f(np.where(u(0, 1) < 0.2, 0.0, whole(u(0.0, 900.0)))),
         irons_sheet=f(u(0.0, 0.5)),
         irons_skip=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 2.0))),
+        irons_clear=f(u(0.3, 2.5)),
         sweep_stop=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 1.0))),
     )
     never = u(0, 1) < 0.3  # no stall yet, or one near the end of the memory

@@ -1,6 +1,7 @@
 """The audit: seeded defects are found and named, a sound mission passes."""
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -90,8 +91,40 @@ def test_two_sites_sending_the_boat_back_and_forth_fail_progress(tmp_path, capsy
     assert any(r.startswith("cycle through") for r in reasons)
 
 
+def _ring(centre, radius, n=8, spread=45):
+    """Sites on a circle round the target, each heading for it first, then +-spread."""
+    sites = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        x, y = centre[0] + radius * math.cos(a), centre[1] + radius * math.sin(a)
+        b = (270.0 - math.degrees(a)) % 360.0  # compass bearing back to the centre
+        headings = (b, (b - spread) % 360, (b + spread) % 360)
+        sites.append((f"ring {k}", (round(x), round(y)), headings))
+    return sites
+
+
+# Open water, for the wind sweep: a row of sites along the route sending the boat east
+# (or 45 deg either side of it), a row on each flank sending it back toward the route, a
+# ring round the target and a site on it.
+ROUTE = [
+    *[(f"route {x}", (x, 1300), (90, 45, 135)) for x in (500, 1300, 2100, 2800)],
+    *[(f"north {x}", (x, 2000), (135, 90, 180)) for x in (500, 1300, 2100, 2800)],
+    *[(f"south {x}", (x, 600), (45, 90, 0)) for x in (500, 1300, 2100, 2800)],
+    *_ring((3500, 1300), 350),
+    ("target", (3500, 1300), (90, 45, 135)),
+]
+# its controller: no sheet under 25 deg (with less the sail's torque beats the rudder on
+# every heading and the boat runs off downwind), the sweep's early end, the wind's estimate
+# from stalls, and a site margin that keeps a beat's tacks 100 m apart at a cell's edge
+ROUTE_CONTROLLER = (
+    "\n[controller]\nsheet_min_deg = 25.0\nsweep_stop = 0.7\nirons_memory_s = 600.0\n"
+    "site_margin_m = 100.0\n"
+)
+
+
 def test_wind_sweep_runs_the_engine_for_every_direction(tmp_path, capsys):
-    path = mission(tmp_path, SOUND, land=False)
+    path = mission(tmp_path, ROUTE, land=False)
+    path.write_text(path.read_text() + ROUTE_CONTROLLER)
     code, out, err = run_cli(["audit", path, "--wind-step", "30", "--out", tmp_path / "a"], capsys)
     result = json.loads((tmp_path / "a" / "audit.json").read_text())
     # every wind on the grid, 3 speeds, from 4 start headings (the mission's is 90)
@@ -99,7 +132,6 @@ def test_wind_sweep_runs_the_engine_for_every_direction(tmp_path, capsys):
     assert {r["wind_from_deg"] for r in result["sweep"]} == set(range(0, 360, 30))
     assert {r["start_heading_deg"] for r in result["sweep"]} == {0.0, 90.0, 180.0, 270.0}
     assert all(bool(r["cause"]) == (r["outcome"] != "reached") for r in result["sweep"])
-    print(result["sweep_summary"])
     assert "deterministic runs reach the target" in out
     assert (tmp_path / "a" / "audit_wind_rose.png").is_file()
     sw = result["sweep_summary"]
@@ -109,6 +141,17 @@ def test_wind_sweep_runs_the_engine_for_every_direction(tmp_path, capsys):
     excused = [r for r in result["sweep"] if r["excused"]]
     assert excused and all(r["cause"] == "in_irons" for r in excused)
     assert code == (0 if sw["reached"] == sw["runs"] else 1)
+    # each run has four ideal times: a 3 km beat in 0.25 m/s of wind gets about 7 hours
+    beat = [r for r in result["sweep"] if r["wind_from_deg"] == 90 and r["wind_speed_mps"] == 0.25]
+    assert all(25000 < r["horizon_s"] < 27000 for r in beat)
+    # Every run arrives, dead upwind included (a beat of tacks 45 deg off the wind), but
+    # for winds 30 deg either side of dead upwind: there this layout's first heading, east,
+    # is 30 deg off the wind, sailable but slow, and the zigzag between the route's and a
+    # flank's cells is slower than four ideal times. (With a 5 deg sheet after a stall and
+    # two hours a run, before, 75 of the 144 arrived and no beat did.)
+    missed = {r["wind_from_deg"] for r in result["sweep"] if r["outcome"] != "reached"}
+    assert missed - {60.0, 120.0} == {r["wind_from_deg"] for r in excused} - {60.0, 120.0}
+    assert sw["reached"] >= 120
 
 
 def test_sweep_speeds_come_from_the_campaign_and_are_named(tmp_path, capsys):

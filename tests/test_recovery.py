@@ -89,7 +89,7 @@ def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
     sheet's angle of the wind) and the rudder has no water to bite on: the paper's
     controller lies in irons for the rest of the run. Ours (with irons_memory_s = 600, off
     by default) finds the boat with no way on,
-    takes its compass as the wind's estimate, holds the sheet at 5 deg (the sail draws,
+    takes its compass as the wind's estimate, holds the sheet flat (the sail draws,
     and its torque bears the bow away) and sails away from where it lay (at 1547, 327).
     (On heading 60 with the search's tightest sheets, 15 to 20 deg, the sail's torque
     then beats the rudder and the boat loops for a while before the search eases the
@@ -113,6 +113,42 @@ def test_a_boat_in_irons_bears_away_and_sails(preset, tmp_path):
     else:
         assert (late["speed_mps"] > 0.3).mean() > 0.8
         assert np.hypot(late["x_m"].iloc[-1] - 1547.0, late["y_m"].iloc[-1] - 327.0) > 300.0
+
+
+@pytest.mark.parametrize("irons_sheet", [5.0, None])
+def test_a_boat_steered_exactly_head_to_wind_is_turned_off_it(irons_sheet, tmp_path):
+    """Wind from 0, no waves, headings [0, 60], start heading 20: the rudder steers the
+    boat onto 0, exactly head to wind, as it loses way, and it comes to rest there (the
+    audit's calm sweep does this whenever a heading equals the wind's direction). With the
+    sheet held at 5 deg after the stall (the default before) the sail stays slack within
+    5 deg of the wind, the rudder has no water speed, and the boat lies there for good;
+    hauled flat (the default now), the sail draws however near the wind the bow lies, its
+    torque turns the bow off the wind and the boat sails its next heading."""
+    lines = ["irons_memory_s = 600.0"]
+    if irons_sheet is not None:
+        lines.append(f"irons_sheet_deg = {irons_sheet}")
+    rows, tr = _run(
+        tmp_path,
+        "sailverify",
+        start=(1500, 300),
+        target=(2900, 2900),
+        headings=(0, 60),
+        wind_from=0,
+        horizon=900.0,
+        n=2,
+        start_heading=20.0,
+        controller="\n".join(lines),
+    )
+    still = tr[(tr["t_s"] > 100) & (tr["speed_mps"] < 0.02)]
+    assert not still.empty  # it did come to rest, head to wind
+    assert _bearing_gap(still["heading_deg"].iloc[0], 0.0) < 3.0
+    late = tr[tr["t_s"] > 600]
+    gone = np.hypot(late["x_m"] - still["x_m"].iloc[0], late["y_m"] - still["y_m"].iloc[0])
+    if irons_sheet:
+        assert late["speed_mps"].max() < 0.05 and gone.max() < 30.0  # the wind's drift
+        assert (_bearing_gap(late["heading_deg"], 0.0) < 5.0).all()
+    else:
+        assert (late["speed_mps"] > 0.3).mean() > 0.5 and gone.iloc[-1] > 150.0
 
 
 @pytest.mark.parametrize("preset", PRESETS)

@@ -216,8 +216,9 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const int no_way = window_due && slow && in->compass_ok != 0;
     s->upwind = no_way ? in->compass : c.upwind;
     s->upwind_age = no_way ? 0.0f : c.upwind_age + dt;
-    const int abeam = in->compass_ok != 0 && fabsf(wrap_pi(in->compass - s->upwind)) > SV_HALF_PI;
-    s->bearing_away = (no_way || c.bearing_away) && s->upwind_age < SV_STALL_WINDOW && !abeam
+    const int clear = in->compass_ok != 0
+        && fabsf(wrap_pi(in->compass - s->upwind)) > SV_IRONS_CLEAR;
+    s->bearing_away = (no_way || c.bearing_away) && s->upwind_age < SV_STALL_WINDOW && !clear
         && SV_IRONS_MEMORY > 0.0f;
     const int switched = ((due && missed) || (stall_due && stalled)) && !site_changed;
     int32_t heading_idx = c.heading_idx;
@@ -417,6 +418,7 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_RUDDER_KI {_f(cp.rudder_ki)}",
         f"#define SV_IRONS_MEMORY {_f(cp.irons_memory)}",
         f"#define SV_IRONS_SHEET {_f(cp.irons_sheet)}",
+        f"#define SV_IRONS_CLEAR {_f(cp.irons_clear)}",
         f"#define SV_IRONS_SKIP {_f(cp.irons_skip)}",
         "",
         "/* reference points (m) of the sites, in order */",

@@ -18,7 +18,11 @@ Checks (each per site, with the paper's remarks):
 * wind sweep: one deterministic run (no waves, no sensor noise) from the start for every
   wind direction on the grid, a few wind speeds (a campaign's, with ``--campaign``) and
   several start headings, each failure with its cause; the paper claims arrival "in any
-  given wind direction". Runs that start head to wind and stay in irons are excused.
+  given wind direction". Runs that start head to wind and stay in irons are excused. Each
+  run has a fair horizon, as the shipped campaigns do: ``SWEEP_HORIZON_FACTOR`` times its
+  ideal time (the polar's best time along the water route in that wind), capped at a day
+  (a fixed two hours, the horizon before, was 1.1 ideal times for a 3 km beat in a
+  0.25 m/s wind, so that a sound mission failed every light-wind beat).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
 # proportional rudder leaves up to 8 deg, waves more): headings are followed from the
 # entry points with this much error either way.
 STEERING_ERROR_DEG = 12.0
+# The sweep's fair horizon, as the shipped campaigns': this many ideal times a run.
+SWEEP_HORIZON_FACTOR = 4.0
 
 
 def _angle_diff(a, b):
@@ -266,15 +272,18 @@ DEFAULT_SPEEDS = (0.25, 0.35, 0.45)  # m/s: the shipped campaigns' range
 START_HEADINGS = (0.0, 90.0, 180.0, 270.0)  # compass bearings the sweep also starts from
 
 
-def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, dt=0.1):
+def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, dt=0.1):
     """Deterministic engine runs from the start for each wind direction, wind speed and
     start heading (the mission's and the four cardinal ones: a boat is put in the water
-    pointing anywhere, head to wind included). Each failed run carries its cause."""
+    pointing anywhere, head to wind included), each for ``SWEEP_HORIZON_FACTOR`` ideal
+    times (at most ``horizon_max_s``). Each failed run carries its cause."""
     import jax
 
     from verify.engine import simulate as E
     from verify.engine.campaign import Campaign, _default_start_heading
     from verify.engine.causes import classify
+    from verify.engine.ideal import Polar, water_route
+    from verify.engine.runner import horizons
 
     m = cm.mission
     winds = np.arange(0.0, 360.0, wind_step_deg)
@@ -312,11 +321,15 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, d
         "vane_stuck_rate_per_h": zero,
         "vane_stuck_at_s": full(np.inf),
     }
-    campaign = Campaign("audit", m.path, m, n, 0, horizon_s, dt, n, 10.0, {}, m.sha256)
+    campaign = Campaign(
+        "audit", m.path, m, n, 0, horizon_max_s, dt, n, 10.0, {}, m.sha256,
+        horizon_factor=SWEEP_HORIZON_FACTOR,
+    )  # fmt: skip
     lanes = E.lanes(n)
     ctx = E.make_context(cm, dt, campaign.horizon_steps)
     keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(n), lanes, cols=cols)
-    carry = E.init_carry(start, params, ctx, padding)
+    _, steps = horizons(campaign, cm, (water_route(cm), Polar(m)), cols, lanes)
+    carry = E.init_carry(start, params, ctx, padding, steps)
     segment = E.make_segment(campaign.block_steps)
     carry, _ = E.run_to_end(
         segment, carry, keys, params, ctx, campaign.horizon_steps, campaign.block_steps, n
@@ -337,6 +350,7 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, d
             "outcome": str(outcome[k]),
             "cause": str(cause[k]),
             "end_time_s": float(rec.end_step[k] * dt),
+            "horizon_s": float(steps[k] * dt),
             "end_site": names[int(end_site[k])],
         }
         for k in range(n)
@@ -358,7 +372,7 @@ def sweep_speeds(campaign=None) -> tuple[tuple[float, ...], str]:
     return tuple(float(v) for v in speeds), f"campaign {campaign.path}"
 
 
-def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, sweep=True):
+def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, sweep=True):
     """All checks; returns the audit as a JSON-ready dict with an overall verdict."""
     from model.polar import no_go_angle
 
@@ -368,7 +382,7 @@ def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_s=7200.0, sweep=
     m = cm.mission
     result["mission"] = {"name": m.name, "sha256": m.sha256}
     if sweep:
-        runs = wind_sweep(cm, wind_step_deg, speeds, horizon_s)
+        runs = wind_sweep(cm, wind_step_deg, speeds, horizon_max_s)
         # A boat put in the water head to wind (inside the no-go zone) with no waves stays
         # there whatever any controller does (the sail is slack, the rudder has no water
         # speed): such runs are named, and excused from the verdict.

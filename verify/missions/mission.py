@@ -63,6 +63,7 @@ CONTROLLER_KEYS = {
     "rudder_ki": ("rudder_ki", _same, dict(min=0.0)),
     "irons_memory_s": ("irons_memory", _same, dict(min=0.0)),
     "irons_sheet_deg": ("irons_sheet", _deg, dict(min=0.0, max=90.0)),
+    "irons_clear_deg": ("irons_clear", _deg, dict(min=0.0, max=180.0)),
     "irons_skip_deg": ("irons_skip", _deg, dict(min=0.0, max=180.0)),
 }
 PRESETS = ("sailverify", "paper")
