@@ -45,6 +45,9 @@ CONTROLLER_TRIES = (
     {"check_grace": 90.0},
     {"check_window": 20.0},
     {"site_margin": 40.0},
+    # a beat tacks at a cell's edge: with a wider margin its tacks are further apart
+    {"site_margin": 100.0},
+    {"site_margin": 150.0},
     {"rudder_gain": 2.0},
     {"rudder_gain": 4.0},
 )
