@@ -96,3 +96,18 @@ def test_verdicts():
     rows = [(i, "reached", 0, 10.0, 0.0, 0.0) for i in range(1000)]
     table, _ = site_table(_frame(rows), pd.DataFrame(), ["a", "b"], settings)
     assert table.iloc[0].verdict == "ok" and table.iloc[1].entered == 0
+
+
+def test_a_site_entered_only_by_an_attributed_failure_has_a_finite_row():
+    """A boat can end in a cell its controller never switched to (the site margin's
+    hysteresis): its collision is attributed there and counts the site as entered, with no
+    time spent in it; the row's median time is 0, not NaN (which summary.json writes as
+    null and the report's page cannot format)."""
+    settings = {"confidence": 0.95, "threshold": 0.01, "horizon_s": 100.0, "last_stretch_s": 50.0}
+    rows = [(i, "reached", 0, 10.0, 0.0, 0.0) for i in range(10)]
+    rows.append((10, "collision", 1, 10.0, 0.0, 0.0))  # ends in site 1, no time there
+    table, _ = site_table(_frame(rows), pd.DataFrame(), ["a", "b"], settings)
+    b = table.iloc[1]
+    assert b.entered == 1 and b.collisions == 1 and b.verdict == "unsafe"
+    assert b.median_time_s == 0.0
+    assert table.notna().all().all()
