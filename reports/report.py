@@ -30,12 +30,9 @@ KIND_COLOURS = {
 
 
 def _tracks(folder: Path, ids=None) -> pd.DataFrame:
-    parts = sorted((folder / "tracks").glob("part-*.parquet"))
-    filters = [("scenario_id", "in", list(ids))] if ids is not None else None
-    cols = ["scenario_id", "t_s", "x_m", "y_m", "site"]
-    return pd.concat(
-        [pd.read_parquet(p, columns=cols, filters=filters) for p in parts], ignore_index=True
-    )
+    from verify.engine.results import read_tracks
+
+    return read_tracks(folder, ids, columns=["scenario_id", "t_s", "x_m", "y_m", "site"])
 
 
 def coverage(folder, agg):

@@ -139,7 +139,6 @@ def site_table(df, tracks, names, settings, switches=None, last=None):
     outcome = df["outcome"].to_numpy()
     every = np.ones(len(df), bool)
     entered = visits(df, owner, n_sites).sum(axis=0)
-    spent = [bool((df[f"time_in_site_{i}_s"] > 0).any()) for i in range(n_sites)]
     failures = _per_site(owner, every, n_sites)
     by = {o: _per_site(owner, outcome == o, n_sites) for o in ("collision", "escaped", "timeout")}
     by_cause = {c: _per_site(owner, cause == c, n_sites) for c in CAUSES}
@@ -147,7 +146,8 @@ def site_table(df, tracks, names, settings, switches=None, last=None):
     rows = []
     for i, name in enumerate(names):
         n, k, collisions = int(entered[i]), int(failures[i]), int(by["collision"][i])
-        time_col = df[f"time_in_site_{i}_s"]
+        col = f"time_in_site_{i}_s"
+        spent = df.loc[df[col] > 0, col]  # the time of the scenarios that spent any there
         verdict = (
             "unsafe" if collisions > 0 or lo[i] > thr else ("marginal" if hi[i] > thr else "ok")
         )
@@ -164,7 +164,7 @@ def site_table(df, tracks, names, settings, switches=None, last=None):
                 "failure_lower": float(lo[i]),
                 "failure_upper": float(hi[i]),
                 # 0 for a site entered only by a failure attributed there (no time in it)
-                "median_time_s": float(time_col[time_col > 0].median()) if spent[i] else 0.0,
+                "median_time_s": float(spent.median()) if len(spent) else 0.0,
                 "heading_switches_per_entry": switches[i] / n if n else 0.0,
                 "verdict": verdict,
                 **{f"cause_{c}": int(by_cause[c][i]) for c in CAUSES},

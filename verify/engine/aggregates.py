@@ -94,8 +94,8 @@ def chunk_aggregates(
     edges,
     n_sites: int,
     sample_s: float,
-    timeouts=((), ()),
-    last_stretch_s: float = 600.0,
+    timeouts,
+    last_stretch_s: float,
 ) -> pa.Table:
     """The aggregate rows of one chunk from its full tracks (one sample = ``sample_s`` of
     boat-time), the ids of its failing scenarios and its timeouts' (ids, horizons in s)."""

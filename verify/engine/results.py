@@ -356,11 +356,15 @@ def read_scenarios(folder, columns=None):
     return df.sort_values("scenario_id", ignore_index=True)
 
 
-def read_tracks(folder, scenario_ids=None):
+def read_tracks(folder, scenario_ids=None, columns=None):
+    """Track samples of a results folder (of ``scenario_ids`` only, and only ``columns``,
+    when given) as one pandas DataFrame."""
     import pandas as pd
 
     parts = sorted((Path(folder) / TRACKS).glob("part-*.parquet"))
     if not parts:
         return pd.DataFrame()
     filters = [("scenario_id", "in", list(scenario_ids))] if scenario_ids is not None else None
-    return pd.concat([pd.read_parquet(p, filters=filters) for p in parts], ignore_index=True)
+    return pd.concat(
+        [pd.read_parquet(p, columns=columns, filters=filters) for p in parts], ignore_index=True
+    )

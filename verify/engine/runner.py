@@ -130,6 +130,7 @@ def _run_locked(
     campaign, out: Path, resume, force, quiet, log, until_decided=False, cluster=None, watch=None
 ) -> dict:
 
+    from verify.analysis.stats import DEFAULTS
     from verify.engine import simulate as E
     from verify.missions.mission import compile_mission, write_geometry
 
@@ -169,7 +170,7 @@ def _run_locked(
         "chunks": {"total": n_chunks, "size": size, "lanes": n_lanes, "done": sorted(done)},
         "outcomes": list(E.OUTCOMES.values()),
         "aggregates_grid": coverage_grid(
-            cm.mission.area.bounds, (campaign.report or {}).get("last_stretch_s", 600.0)
+            cm.mission.area.bounds, {**DEFAULTS, **(campaign.report or {})}["last_stretch_s"]
         ),
         "timings": timings,
         "files": files,
