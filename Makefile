@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(VENV)/bin/sailverify report $(OUT)/brest_gulf/campaign
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup
+	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 # The project judged by its own tool: the shipped designed missions audited (printed, not
 # gating: see the README for what the audit still finds), and a small fixed-seed campaign

@@ -139,7 +139,7 @@ def numpy_rate(n_steps: int = 30):
         mod.jnp = np
     rng, lookup, (state, noise, params, dt), _ = _scalar_inputs()
     lk = model.controller.Lookup(
-        *(np.asarray(a, np.float32) if a.dtype.kind == "f" else a for a in lookup)
+        *(np.asarray(a, np.float32) if a is not None and a.dtype.kind == "f" else a for a in lookup)
     )
     params = params._replace(lookup=lk)
 

@@ -5,7 +5,9 @@ table and the controller parameters; there is no wind anywhere in its signature.
 
 1. Site: the reference point nearest the GPS fix (this is the Voronoi cell; no polygon
    test). Ties go to the lower index. Before the first fix there is no site (-1): the
-   rudder stays at 0 and the sheet at the power-up trim.
+   rudder stays at 0 and the sheet at the power-up trim. (With the lookup's optional
+   grid of candidates only the few sites that can be nearest in the fix's square are
+   compared: the same site, found faster; see `nearest_in_grid`.)
 2. On a site change: heading index back to 0, the sail search restarts, the course check
    restarts (grace period, new checkpoint).
 3. Course check (remark 3.5). ``check_t`` counts GPS time since the last heading change,
@@ -131,21 +133,31 @@ class Lookup(NamedTuple):
     counts: jnp.ndarray  # [S] int32: number of headings of each site (>= 2)
     east: jnp.ndarray  # [S, H] cos(heading)
     north: jnp.ndarray  # [S, H] sin(heading)
+    # Optional (None: compare every site): per square of a grid, the sites that can be
+    # nearest there (`verify.missions.site_grid`), so that the site lookup compares a few.
+    near: jnp.ndarray | None = None  # [ny, nx, K] int32, ascending, padded by repeats
+    near_grid: jnp.ndarray | None = None  # [3]: x0, y0 (m) of square (0, 0), 1 / side (1/m)
 
 
-def make_lookup(points, headings, counts, dtype=jnp.float32) -> Lookup:
+def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None) -> Lookup:
     """The table from reference points (m), headings (rad) and counts; padding becomes 0.
-    Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables."""
+    Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables. ``grid``:
+    a `verify.missions.site_grid.SiteGrid` of the same points, or None."""
     h = np.asarray(headings, dtype=np.float64)
+    pts = np.asarray(points, dtype=np.float64)
+    if grid is not None and (pts.shape[-2:] != grid.points.shape or (pts != grid.points).any()):
+        raise ValueError("the site grid was made for other reference points")
     valid = np.arange(h.shape[-1]) < np.asarray(counts)[..., None]
     h = np.where(valid, np.nan_to_num(h), 0.0)
     as_f = lambda a: jnp.asarray(np.asarray(a, np.float64), dtype)  # noqa: E731
     return Lookup(
-        points=as_f(points),
+        points=as_f(pts),
         headings=as_f(h),
         counts=jnp.asarray(counts, jnp.int32),
         east=as_f(np.where(valid, np.cos(h), 0.0)),
         north=as_f(np.where(valid, np.sin(h), 0.0)),
+        near=None if grid is None else jnp.asarray(grid.candidates, jnp.int32),
+        near_grid=None if grid is None else as_f([grid.x0, grid.y0, 1.0 / grid.size]),
     )
 
 
@@ -284,11 +296,26 @@ def nearest_site(x, y, points):
     return jnp.argmin(d2).astype(jnp.int32)
 
 
-def site_with_margin(x, y, points, current, margin):
+def nearest_in_grid(x, y, points, near, near_grid):
+    """`nearest_site`, comparing only the candidates of the square of (x, y) (off the grid:
+    of the square at its edge). The same index: the nearest site is among them, in
+    ascending order, and the distances are computed the same way."""
+    ny, nx = near.shape[0], near.shape[1]
+    i = jnp.clip(jnp.floor((x - near_grid[0]) * near_grid[2]), 0, nx - 1).astype(jnp.int32)
+    j = jnp.clip(jnp.floor((y - near_grid[1]) * near_grid[2]), 0, ny - 1).astype(jnp.int32)
+    cand = near[j, i]
+    return cand[nearest_site(x, y, points[cand])]
+
+
+def site_with_margin(x, y, lookup: Lookup, current, margin):
     """The site after a fix at (x, y): the nearest reference point, but the current site
     is kept unless the nearest is more than ``margin`` metres nearer (no chatter along a
     cell edge from GPS noise). Before the first site (``current`` < 0): the nearest."""
-    best = nearest_site(x, y, points)
+    points = lookup.points
+    if lookup.near is None:
+        best = nearest_site(x, y, points)
+    else:
+        best = nearest_in_grid(x, y, points, lookup.near, lookup.near_grid)
     d2 = lambda i: (points[i, 0] - x) ** 2 + (points[i, 1] - y) ** 2  # noqa: E731  as there
     closer = jnp.sqrt(d2(best)) + margin < jnp.sqrt(d2(jnp.maximum(current, 0)))
     return jnp.where((current < 0) | closer, best, current).astype(jnp.int32)
@@ -475,7 +502,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     gx, gy = r.gps_x, r.gps_y
 
     # 1-2. Site lookup, with hysteresis.
-    site = jnp.where(fix, site_with_margin(gx, gy, lookup.points, cs.site, cp.site_margin), cs.site)
+    site = jnp.where(fix, site_with_margin(gx, gy, lookup, cs.site, cp.site_margin), cs.site)
     site_changed = site != cs.site
     at = jnp.maximum(site, 0)
     count = lookup.counts[at]

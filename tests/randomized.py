@@ -24,7 +24,7 @@ def random_lookup(rng, n_sites=6, max_headings=3) -> Lookup:
     counts = rng.integers(2, max_headings + 1, n_sites)
     headings = rng.uniform(-math.pi, math.pi, (n_sites, max_headings))
     lk = make_lookup(rng.uniform(-1000.0, 1000.0, (n_sites, 2)), headings, counts, np.float64)
-    return Lookup(*(np.asarray(a) for a in lk))
+    return Lookup(*(None if a is None else np.asarray(a) for a in lk))
 
 
 def _near(rng, n, threshold, dt, p, spread):

@@ -119,7 +119,7 @@ class Judge:
         if key not in self._contexts:  # the lanes' tables are what counts; this one gives shapes
             ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
             self._contexts[key] = ctx._replace(
-                lookup=make_lookup(self.cm.points, heads[0], counts[0])
+                lookup=make_lookup(self.cm.points, heads[0], counts[0], grid=self.cm.site_grid)
             )
         ctx = self._contexts[key]
         carry = E.init_carry(start, params, ctx, padding, horizon)

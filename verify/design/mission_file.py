@@ -16,6 +16,7 @@ import numpy as np
 
 from verify.design.evaluate import heading_table
 from verify.missions.mission import Site, voronoi_cells
+from verify.missions.site_grid import site_grid
 from verify.missions.tomlread import load_toml
 
 
@@ -49,6 +50,7 @@ def compiled(cm, sites: list[DesignedSite], controller=None):
         headings=headings,
         counts=counts,
         cells=tuple(voronoi_cells(points, m.area)),
+        site_grid=site_grid(points, m.area.bounds),
     )
 
 

@@ -122,7 +122,7 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
     if m.kind == "line_following":
         table = Route(as_f(cm.waypoints), as_f(cm.points))
     else:
-        table = make_lookup(cm.points, cm.headings, cm.counts, dtype)
+        table = make_lookup(cm.points, cm.headings, cm.counts, dtype, cm.site_grid)
     return Context(
         lookup=table,
         checks=Checks(
@@ -198,6 +198,9 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
     """One step of one scenario (vmapped): step, checks, record; frozen once ended."""
     sim, rec = carry
     lookup = ctx.lookup if params.lookup is None else params.lookup
+    if params.lookup is not None and lookup.near is None and isinstance(ctx.lookup, Lookup):
+        # a per-scenario table (design) varies the headings of the context's points
+        lookup = lookup._replace(near=ctx.lookup.near, near_grid=ctx.lookup.near_grid)
     new, info = step(sim, noise, params._replace(lookup=lookup), ctx.dt)
     b0, b1 = sim.boat, new.boat
     outcome, clearance = _check(b1, ctx.checks)

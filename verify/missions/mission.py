@@ -32,6 +32,7 @@ from verify.errors import InputError
 from verify.missions.geography import Projection, read_land
 from verify.missions.raster import Raster, build_raster
 from verify.missions.shore import ShoreTable, build_shore_table
+from verify.missions.site_grid import site_grid
 from verify.missions.tomlread import Table, load_toml
 
 FRAMES = ("local", "lonlat")
@@ -139,6 +140,7 @@ class CompiledMission:
     shore: ShoreTable  # boundary segments near each cell: exact clearance near the shore
     compile_s: float
     waypoints: np.ndarray = None  # [W, 2] the line follower's: start, ..., target (m)
+    site_grid: object = None  # `site_grid.SiteGrid`: the site lookup's candidates, or None
 
     @property
     def names(self) -> list[str]:
@@ -444,7 +446,12 @@ def compile_mission(m: Mission) -> CompiledMission:
         shore=shore,
         compile_s=0.0,
     )
-    return dataclasses.replace(cm, waypoints=line_waypoints(cm), compile_s=time.perf_counter() - t0)
+    return dataclasses.replace(
+        cm,
+        waypoints=line_waypoints(cm),
+        site_grid=site_grid(points, m.area.bounds) if len(points) else None,
+        compile_s=time.perf_counter() - t0,
+    )
 
 
 def line_waypoints(cm: CompiledMission) -> np.ndarray:
