@@ -181,3 +181,32 @@ def test_a_cell_hemmed_in_by_land_still_gets_heading_lists():
     assert len(lists) == 4 and lists.shape[1] == 3
     assert lists[0][0] in (90.0, 100.0)  # the safe way out is tried first
     assert np.all(np.diff(w) <= 0)
+
+
+def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline():
+    import time
+
+    import numpy as np
+
+    from verify.design.search import CONTROLLER_TRIES, Plan, Search
+
+    class SlowJudge:  # each evaluation takes 0.3 s; a setting never helps
+        n = 4
+        evaluations = 0
+
+        def run(self, tables, scenarios, controller):
+            time.sleep(0.3)
+            self.evaluations += len(scenarios)
+            return {}
+
+        def lane_cost(self, res):
+            return np.ones(self.n)
+
+    plan = Plan(np.zeros((1, 2)), [[[0.0, 90.0]]], np.zeros(1, int), ["x"], np.zeros(1, bool))
+    t0 = time.monotonic()
+    search = Search(SlowJudge(), None, t0 + 0.75, log=lambda s: None)
+    search._controller_round(plan, np.ones(4), {})
+    # two tries fit (0.6 s); a third would end at 0.9 s: it is not started (before, it
+    # was, and the search ended 0.15 s late)
+    assert time.monotonic() - t0 < 0.75
+    assert 0 < search.judge.evaluations <= 2 * SlowJudge.n < len(CONTROLLER_TRIES) * SlowJudge.n

@@ -116,12 +116,15 @@ class Judge:
             params = params._replace(controller=cp._replace(**over))
         ideal_s, horizon = horizons(self.campaign, self.cm, self.ideal, cols, lanes)
         key = (lanes, len(self.cm.points), width)
-        if key not in self._contexts:  # the lanes' tables are what counts; this one gives shapes
+        if key not in self._contexts:
             ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
-            self._contexts[key] = ctx._replace(
-                lookup=make_lookup(self.cm.points, heads[0], counts[0], grid=self.cm.site_grid)
-            )
-        ctx = self._contexts[key]
+            self._contexts[key] = ctx
+        # the lanes' tables give the headings; the context's gives shapes and the grid of
+        # the site lookup's candidates, which must be this plan's (the same S may be other
+        # points)
+        ctx = self._contexts[key]._replace(
+            lookup=make_lookup(self.cm.points, heads[0], counts[0], grid=self.cm.site_grid)
+        )
         carry = E.init_carry(start, params, ctx, padding, horizon)
         shard, replicate = _shardings(devices)
         carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))

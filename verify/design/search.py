@@ -20,7 +20,8 @@ check and the rudder are tried on every training scenario (``CONTROLLER_TRIES``:
 paper's model they change the failures more than any one site does). After them, a
 site whose failures no alternative list removes is split: a new site goes where its
 boats failed, with its own candidate lists (``allow_split``). The search stops at its
-deadline or when nothing is left to try.
+deadline (it starts no round that a round as long as the last would carry past it) or
+when nothing is left to try.
 """
 
 from __future__ import annotations
@@ -166,6 +167,7 @@ class Search:
     max_sites: int = 200
     rounds: list = field(default_factory=list)
     started: float = field(default_factory=time.monotonic)
+    last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
 
     def evaluate(self, plan: Plan):
         from verify.design.mission_file import compiled
@@ -195,7 +197,15 @@ class Search:
         )
 
     def time_left(self) -> bool:
-        return time.monotonic() < self.deadline
+        """Whether a round as long as the last one would end by the deadline (a round
+        cannot be stopped half-way: without this the search overran its budget by one)."""
+        return time.monotonic() + self.last_round_s < self.deadline
+
+    def _timed(self, f, *args):
+        t0 = time.monotonic()
+        out = f(*args)
+        self.last_round_s = time.monotonic() - t0
+        return out
 
     def run(self, plan: Plan) -> Plan:
         cost, res = self.evaluate(plan)
@@ -204,7 +214,7 @@ class Search:
             plan, cost, res = self._controller_round(plan, cost, res)
         tried: dict[int, set] = {}
         while self.time_left():
-            plan, cost, res, changed = self._heading_round(plan, cost, res, tried)
+            plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
             if changed or not self.time_left():
                 continue
             if self.allow_split and len(plan.points) < self.max_sites:
@@ -311,7 +321,7 @@ class Search:
             if not self.time_left():
                 break
             setting = {**best, **extra}
-            out = self.judge.run([plan.table()] * n, np.arange(n), [setting] * n)
+            out = self._timed(self.judge.run, [plan.table()] * n, np.arange(n), [setting] * n)
             c = float(self.judge.lane_cost(out).sum())
             if c < best_cost - 1e-9:
                 best_cost, best = c, setting
