@@ -61,7 +61,7 @@ def _cells(points: np.ndarray) -> list:
     return [polys[k] for k in order]
 
 
-def _lists(tree, n_sites, bounds, size):
+def _lists(tree, bounds, size):
     """[ny, nx] lists of the sites whose cell meets each grown square, and (x0, y0)."""
     minx, miny, maxx, maxy = bounds
     nx = max(1, int(np.ceil((maxx - minx) / size)))
@@ -87,7 +87,7 @@ def site_grid(points, bounds) -> SiteGrid | None:
     side = max(bounds[2] - bounds[0], bounds[3] - bounds[1])
     size, best = side / 4.0, None
     while size >= MIN_SQUARE_M:
-        square, site, counts, shape, origin = _lists(tree, len(points), bounds, size)
+        square, site, counts, shape, origin = _lists(tree, bounds, size)
         if counts.size > MAX_SQUARES:
             break
         if best is None or counts.max() < best[2].max():
@@ -95,10 +95,10 @@ def site_grid(points, bounds) -> SiteGrid | None:
         if counts.max() <= MAX_CANDIDATES:
             break
         size /= 2.0
+    if best is None or int(best[2].max()) >= len(points):  # no grid beats the full search
+        return None
     square, site, counts, (nx, ny), (x0, y0), size = best
     width = int(counts.max())
-    if width >= len(points):
-        return None
     order = np.lexsort((site, square))  # by square, then ascending site
     square, site = square[order], site[order]
     start = np.r_[0, np.cumsum(counts)[:-1]]
