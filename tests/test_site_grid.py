@@ -16,7 +16,7 @@ grid = jax.jit(jax.vmap(nearest_in_grid, in_axes=(0, 0, None, None, None)))
 
 def _both(points, bounds, x, y, dtype=jnp.float32):
     g = site_grid(points, bounds)
-    assert g is not None and g.candidates.shape[-1] < len(points)
+    assert g is not None and g.candidates.shape[-1] <= len(points) // 2
     lk = make_lookup(points, np.zeros((len(points), 2)), [2] * len(points), dtype, g)
     x, y = jnp.asarray(x, dtype), jnp.asarray(y, dtype)
     found = grid(x, y, lk.points, lk.near, lk.near_grid)
@@ -30,12 +30,16 @@ def test_the_grid_finds_the_site_the_full_search_finds(mission):
     rng = np.random.default_rng(1)
     n = 100_000
     # all over the area and beyond it, on the cells' edges (midway between two sites,
-    # plus a millimetre), and far away (off the grid: its edge squares)
+    # plus a millimetre), and far off the grid (its edge squares; they hold out to ten
+    # times the area's size, and a boat leaving the area ends its run there)
     i, j = rng.integers(0, len(pts), (2, n))
     edge = 0.5 * (pts[i] + pts[j]) + rng.normal(0.0, 1e-3, (n, 2))
-    pad = 0.2 * max(b[2] - b[0], b[3] - b[1])
-    x = np.r_[rng.uniform(b[0] - pad, b[2] + pad, n), edge[:, 0], [1e6, -1e6, 0.0, 3e5]]
-    y = np.r_[rng.uniform(b[1] - pad, b[3] + pad, n), edge[:, 1], [-1e6, 5e5, -8e5, 9e5]]
+    side = max(b[2] - b[0], b[3] - b[1])
+    pad = 0.2 * side
+    far_x = [b[2] + 9 * side, b[0] - 9 * side, 0.5 * (b[0] + b[2]), b[2] + 3 * side]
+    far_y = [b[1] - 9 * side, b[3] + 5 * side, b[1] - 9 * side, b[3] + 9 * side]
+    x = np.r_[rng.uniform(b[0] - pad, b[2] + pad, n), edge[:, 0], far_x]
+    y = np.r_[rng.uniform(b[1] - pad, b[3] + pad, n), edge[:, 1], far_y]
     for dtype in (jnp.float32, jnp.float64):
         a, g = _both(pts, b, x, y, dtype)
         np.testing.assert_array_equal(a, g)
@@ -96,3 +100,35 @@ def test_a_campaign_gives_the_same_table_with_and_without_the_grid(tmp_path, mon
     assert a["site_changes"].sum() > 32  # the boats do cross cells
     cols = [k for k in a.columns if k not in ("engine_s",)]
     assert a[cols].equals(b[cols])
+
+
+def _layouts():
+    rng = np.random.default_rng(6)
+    lattice = np.stack(np.meshgrid(np.arange(10) * 100.0, np.arange(10) * 100.0), -1)
+    return {
+        "in a row": np.c_[np.arange(12) * 100.0, np.zeros(12)],
+        "on a diagonal": np.c_[np.arange(12) * 100.0, np.arange(12) * 100.0],
+        # with the cells extended 100,000 km, GEOS failed on this one
+        "two close rows": np.r_[
+            np.c_[np.arange(10) * 50.0, np.zeros(10)],
+            np.c_[np.arange(10) * 50.0, np.full(10, 30.0)],
+        ],
+        "a cluster and one far": np.r_[rng.normal(0, 5, (30, 2)), [[5000.0, 5000.0]]],
+        "a lattice": lattice.reshape(-1, 2),
+        "200 over 40 km": rng.uniform(-2e4, 2e4, (200, 2)),
+    }
+
+
+@pytest.mark.parametrize("name", list(_layouts()))
+def test_awkward_layouts_get_a_right_grid_or_none(name):
+    pts = _layouts()[name]
+    b = (*(pts.min(0) - 100.0), *(pts.max(0) + 100.0))
+    g = site_grid(pts, b)
+    if g is None:  # the full search serves: nothing to check but that it did not fail
+        return
+    assert g.candidates.shape[-1] <= len(pts) // 2
+    rng = np.random.default_rng(7)
+    span = 3.0 * max(b[2] - b[0], b[3] - b[1])
+    x, y = rng.uniform(b[0] - span, b[2] + span, (2, 50_000))
+    a, found = _both(pts, b, x, y)
+    np.testing.assert_array_equal(a, found)
