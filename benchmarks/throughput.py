@@ -147,6 +147,16 @@ def numpy_rate(n_steps: int = 30):
         # the controller's site lookup is per boat (argmin over sites): vectorize it by hand
         return model.step.step(s, noise, params, dt)[0]
 
+    def skip_upwind(headings, count, first, upwind, known, cp):
+        # the same rule as model.controller.skip_upwind, on [N] boats at once
+        j = np.arange(headings.shape[-1])
+        order = (first[:, None] + j) % count[:, None]
+        d = np.take_along_axis(headings, order, axis=1) - upwind[:, None]
+        near = np.abs((d + np.pi) % (2 * np.pi) - np.pi) < np.reshape(cp.irons_skip, (-1, 1))
+        ok = (j < count[:, None]) & ~(near & known[:, None])
+        return np.where(ok.any(-1), order[np.arange(len(first)), np.argmax(ok, -1)], first)
+
+    model.controller.skip_upwind = skip_upwind
     model.controller.nearest_site = lambda x, y, pts: np.argmin(
         (pts[None, :, 0] - np.asarray(x)[..., None]) ** 2
         + (pts[None, :, 1] - np.asarray(y)[..., None]) ** 2,
