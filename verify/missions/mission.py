@@ -449,7 +449,7 @@ def compile_mission(m: Mission) -> CompiledMission:
     return dataclasses.replace(
         cm,
         waypoints=line_waypoints(cm),
-        site_grid=site_grid(points, m.area.bounds) if len(points) else None,
+        site_grid=site_grid(points, m.area.bounds),
         compile_s=time.perf_counter() - t0,
     )
 

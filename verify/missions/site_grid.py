@@ -56,12 +56,10 @@ def _cells(points: np.ndarray, far: float) -> list:
     """Each point's Voronoi cell out to beyond ``far`` (m), in the points' order."""
     env = shapely.box(*(points.min(0) - 2 * far), *(points.max(0) + 2 * far))
     regions = shapely.voronoi_polygons(shapely.MultiPoint(points), extend_to=env)
-    polys = list(shapely.get_parts(regions))
+    polys = shapely.get_parts(regions)
+    poly, point = shapely.STRtree(shapely.points(points)).query(polys, predicate="covers")
     order = np.full(len(points), -1)
-    tree = shapely.STRtree(shapely.points(points))
-    for k, poly in enumerate(polys):
-        for i in tree.query(poly, predicate="covers"):
-            order[i] = k
+    order[point] = poly
     if (order < 0).any():
         raise shapely.errors.GEOSException("a reference point outside every Voronoi cell")
     return [polys[k] for k in order]
