@@ -1,8 +1,9 @@
-"""The rare-failure benchmark (docs/rare-events.md): falsification and importance
-sampling against plain Monte Carlo on a mission that collides about once in 1000 runs.
+"""The rare-failure benchmark (docs/rare-events.md): falsification, importance sampling
+and splitting against plain Monte Carlo on a mission that collides about once in 1000 runs.
 
     .venv/bin/python benchmarks/rare_events.py PLAIN_DIR [--seeds 5] [--falsify-budget 4096]
-        [--estimate-budget 8192] [--campaign benchmarks/rare_mission/campaign.toml]
+        [--estimate-budget 8192] [--splitting-budget 4096] [--only falsify,is,splitting]
+        [--campaign benchmarks/rare_mission/campaign.toml]
 
 PLAIN_DIR: a finished plain run of the campaign (`sailverify run CAMPAIGN --out DIR`, its
 100,000 scenarios). Plain Monte Carlo's scenarios to the first and to the tenth collision
@@ -48,54 +49,44 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--falsify-budget", type=int, default=4096)
     ap.add_argument("--estimate-budget", type=int, default=8192)
+    ap.add_argument("--splitting-budget", type=int, default=4096)
+    ap.add_argument("--only", default="falsify,is,splitting", help="which tools, comma-separated")
     a = ap.parse_args()
+    only = set(a.only.split(","))
     first, tenth, k, n = plain_counts(a.plain)
     p = k / n
     lo, hi = clopper_pearson(k, n)
-    falsified, estimates = [], []
+    falsified, estimates, split = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for s in range(a.seeds):
-            out = Path(tmp) / f"f{s}"
-            subprocess.run(
-                [
-                    EXE,
-                    "falsify",
-                    a.campaign,
-                    "--out",
-                    out,
-                    "--budget",
-                    str(a.falsify_budget),
-                    "--seed",
-                    str(s),
-                    "--property",
-                    "collision",
-                    "--quiet",
-                ],
-                check=False,
-                capture_output=True,
-            )
-            falsified.append(json.loads((out / "falsify.json").read_text()))
-            out = Path(tmp) / f"e{s}"
-            subprocess.run(
-                [
-                    EXE,
-                    "estimate",
-                    a.campaign,
-                    "--out",
-                    out,
-                    "--budget",
-                    str(a.estimate_budget),
-                    "--seed",
-                    str(s),
-                    "--property",
-                    "collision",
-                ],
-                check=True,
-                capture_output=True,
-            )
-            estimates.append(json.loads((out / "estimate.json").read_text()))
-    med = lambda v: float(np.median([x if x is not None else math.inf for x in v]))  # noqa: E731
+            for tool, cmd in (
+                ("falsify", ["falsify", "--budget", str(a.falsify_budget), "--quiet"]),
+                ("is", ["estimate", "--budget", str(a.estimate_budget)]),
+                ("splitting", ["estimate", "--method", "splitting"]),
+            ):
+                if tool not in only:
+                    continue
+                out = Path(tmp) / f"{tool}{s}"
+                args = [EXE, cmd[0], a.campaign, "--out", out, "--seed", str(s), *cmd[1:]]
+                if tool == "splitting":
+                    args += ["--budget", str(a.splitting_budget)]
+                else:
+                    args += ["--property", "collision"]
+                # falsify exits 1 when it finds failures
+                subprocess.run(args, check=tool != "falsify", capture_output=True)
+                name = "falsify.json" if tool == "falsify" else "estimate.json"
+                record = json.loads((out / name).read_text())
+                {"falsify": falsified, "is": estimates, "splitting": split}[tool].append(record)
     print(f"plain Monte Carlo: {k} collisions in {n} scenarios: {p:.2e} [{lo:.2e}, {hi:.2e}]\n")
+    if falsified:
+        _falsify_table(first, tenth, falsified)
+    for name, rows in (("importance sampling", estimates), ("splitting", split)):
+        if rows:
+            _estimate_table(name, rows, p)
+
+
+def _falsify_table(first, tenth, falsified) -> None:
+    med = lambda v: float(np.median([x if x is not None else math.inf for x in v]))  # noqa: E731
     print("| | scenarios to the first collision | to the tenth |")
     print("|---|---|---|")
     print(
@@ -105,23 +96,30 @@ def main() -> None:
     f1 = [r["first_failure_after"] for r in falsified]
     f10 = [r["tenth_failure_after"] for r in falsified]
     print(
-        f"| falsify (median of {a.seeds} seeds; each: {f1}, {f10}) | {med(f1):.0f} "
+        f"| falsify (median of {len(falsified)} seeds; each: {f1}, {f10}) | {med(f1):.0f} "
         f"| {med(f10):.0f} |"
     )
     print(f"| ratio | {med(first) / med(f1):.1f} | {med(tenth) / med(f10):.1f} |\n")
+
+
+def _estimate_table(name: str, rows, p: float) -> None:
+    """Per seed: the estimate, whether its interval holds the plain rate p, and the plain
+    Monte Carlo size that the same relative error takes at p."""
     print(
-        "| seed | estimate [95 %] | relative error | contains the plain rate "
-        "| plain MC for that relative error | fewer scenarios |"
+        f"| {name}: seed | estimate [95 %] | relative error | contains the plain rate "
+        "| simulated | plain MC for that relative error | fewer scenarios |"
     )
-    print("|---|---|---|---|---|---|")
-    for s, r in enumerate(estimates):
+    print("|---|---|---|---|---|---|---|")
+    for s, r in enumerate(rows):
         re = r["relative_error"]
         mc = (1 - p) / (p * re**2)
         inside = r["lower"] <= p <= r["upper"]
         print(
             f"| {s} | {r['estimate']:.2e} [{r['lower']:.2e}, {r['upper']:.2e}] "
-            f"| {100 * re:.0f} % | {inside} | {mc:.0f} | {mc / r['simulated']:.1f} x |"
+            f"| {100 * re:.0f} % | {inside} | {r['simulated']} | {mc:.0f} "
+            f"| {mc / r['simulated']:.1f} x |"
         )
+    print()
 
 
 if __name__ == "__main__":

@@ -416,29 +416,50 @@ def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop
 )
 @click.option(
     "--method",
-    type=click.Choice(["is"]),
+    type=click.Choice(["is", "splitting"]),
     default="is",
     show_default=True,
-    help="Importance sampling with a cross-entropy proposal.",
+    help="is: importance sampling with a cross-entropy proposal (steers the parameters); "
+    "splitting: adaptive multilevel splitting on the clearance to land (steers the noise "
+    "as well; collisions only).",
 )
-@click.option("--budget", type=int, default=8192, show_default=True, help="Scenarios in all.")
+@click.option(
+    "--budget",
+    type=int,
+    default=None,
+    help="is: scenarios in all [default: 8192]; splitting: runs at the first level, over "
+    "8 independent estimates [default: 4096] (the runs continued after it are counted in "
+    "the result, in scenario equivalents).",
+)
 @click.option("--seed", type=click.IntRange(min=0, max=100), default=0, show_default=True)
 @click.option(
     "--property",
     "prop",
     type=click.Choice(["any", "collision"]),
-    default="any",
-    show_default=True,
-    help="The failure whose probability is estimated.",
+    default=None,
+    help="The failure whose probability is estimated [default: any for is, collision for "
+    "splitting, which estimates collisions only].",
 )
 def estimate_command(campaign_file: Path, out: Path, method, budget, seed, prop):
     """Estimate a small failure probability with far fewer scenarios than plain Monte Carlo."""
     _use_all_cores()
     from verify.engine.campaign import load_campaign
+    from verify.rare import splitting
     from verify.rare.estimate import estimate, markdown
 
+    if method == "splitting" and prop == "any":
+        raise InputError(
+            COMMAND_LINE,
+            "--property",
+            "splitting estimates collisions only (--property collision): it needs a score "
+            "that grows along a run toward the failure, and a timeout has none",
+        )
     campaign = load_campaign(campaign_file)
-    result = estimate(campaign, out, budget, seed, prop, log=lambda m: click.echo(m, err=True))
+    log = lambda m: click.echo(m, err=True)  # noqa: E731
+    if method == "splitting":
+        result = splitting.estimate(campaign, out, budget or 4096, seed, log=log)
+    else:
+        result = estimate(campaign, out, budget or 8192, seed, prop or "any", log=log)
     click.echo(markdown(result), nl=False)
     return 0
 

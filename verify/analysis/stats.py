@@ -348,7 +348,8 @@ def summary_markdown(s: dict) -> str:
         e = s["estimate"]
         lines += [
             "",
-            f"Importance-sampling estimate of the {e['property']} failure probability: "
+            f"{e.get('title', 'Importance-sampling estimate')} of the {e['property']} failure "
+            "probability: "
             f"{e['estimate']:.3g} [{e['lower']:.3g}, {e['upper']:.3g}] from {e['simulated']} "
             "scenarios (`sailverify estimate`)",
         ]

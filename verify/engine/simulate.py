@@ -250,9 +250,10 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
 
 def block_noise(keys, block, steps: int, dtype, vane: bool = False) -> StepNoise:
     """Noise of one block for each scenario: [steps, n] leaves, from the named streams
-    (the vane's only where a vane is simulated: the other streams are the same)."""
+    (the vane's only where a vane is simulated: the other streams are the same).
+    ``block``: the block's index, one for all or one per scenario ([n])."""
 
-    def one(key):
+    def one(key, block):
         k = {
             name: jax.random.fold_in(jax.random.fold_in(key, idx), block)
             for name, idx in (("wind", 2), ("waves", 3), ("gps", 4), ("compass", 5), ("vane", 6))
@@ -273,17 +274,21 @@ def block_noise(keys, block, steps: int, dtype, vane: bool = False) -> StepNoise
             )
         return StepNoise(SensorNoise(gn[0], gn[1], gu, cn, cu), wave, w[0], w[1], vn)
 
-    return jax.tree.map(lambda a: a.T, jax.vmap(one)(keys))
+    blocks = jnp.broadcast_to(jnp.asarray(block, jnp.int32), keys.shape[:1])
+    return jax.tree.map(lambda a: a.T, jax.vmap(one)(keys, blocks))
 
 
 def _block(carry, keys, params, ctx, block, steps: int, per_step: bool):
+    """``block``: the block's index, one for all scenarios or one per scenario ([n]: runs
+    continued from different times side by side, as splitting does)."""
     vane = uses_vane(params.controller)
     noise = block_noise(keys, block, steps, carry.sim.boat.x.dtype, vane)
-    run = jax.vmap(_scenario_step, in_axes=(0, 0, 0, None, None))
+    run = jax.vmap(_scenario_step, in_axes=(0, 0, 0, None, 0))
+    first = jnp.broadcast_to(jnp.asarray(block, jnp.int32) * steps, keys.shape[:1])
 
     def body(c, xs):
         n, k = xs
-        c = run(c, n, params, ctx, block * steps + k)
+        c = run(c, n, params, ctx, first + k)
         return c, (c.sim if per_step else None)
 
     return jax.lax.scan(body, carry, (noise, jnp.arange(steps)))
@@ -304,6 +309,22 @@ def make_segment(steps: int, blocks: int = BLOCKS_PER_SEGMENT):
             return c, _sample(c, alive)
 
         return jax.lax.scan(body, carry, jnp.arange(blocks))
+
+    return jax.jit(segment)
+
+
+def make_saving_segment(steps: int, blocks: int, score=None):
+    """A jitted function running ``blocks`` blocks of ``steps`` steps from each lane's own
+    block ``first`` ([n]) and returning the carry after every block (leaves [blocks, n,
+    ...]), and ``score(carry, ctx)`` of each ([blocks, n]) when given: splitting continues
+    runs from such states."""
+
+    def segment(carry, keys, params, ctx, first):
+        def body(c, b):
+            c, _ = _block(c, keys, params, ctx, first + b, steps, per_step=False)
+            return c, (c, None if score is None else score(c, ctx))
+
+        return jax.lax.scan(body, carry, jnp.arange(blocks))[1]
 
     return jax.jit(segment)
 

@@ -131,6 +131,7 @@ def estimate(
     counted = _counting_interval(int(fail.sum()), p_hat, confidence)
     result = {
         "campaign": str(campaign.path),
+        "title": "Importance-sampling estimate",
         "method": "importance sampling, cross-entropy proposal (product Beta), defensive 0.2",
         "property": prop,
         "budget": budget,
@@ -157,21 +158,32 @@ def estimate(
         "rounds": rounds,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
-    _write(out, result, campaign.sha256)
+    write(out, result, campaign.sha256)
     return result
 
 
 def markdown(r: dict) -> str:
+    """estimate.md: the estimate, its interval and cost, of either method."""
+    if "adaptation_scenarios" in r:
+        spent = (
+            f"{r['adaptation_scenarios']} adapting, {r['estimation_scenarios']} estimating; "
+            f"{r['failures_sampled']} failures sampled, effective sample size "
+            f"{r['effective_sample_size']:.0f}"
+        )
+    else:
+        spent = (
+            f"scenario equivalents: {r['boat_steps']} boat-steps over a plain run's mean "
+            f"{r['plain_run_steps']:.0f}; {len(r['replicates'])} estimates, "
+            f"{r['failures_sampled']} collisions at the end"
+        )
     lines = [
-        "# Importance-sampling estimate of the failure probability",
+        f"# {r.get('title', 'Importance-sampling estimate')} of the failure probability",
         "",
         f"failure: {'collision' if r['property'] == 'collision' else 'any failure'}; {r['method']}",
         "",
         f"**{r['estimate']:.3g}** [{r['lower']:.3g}, {r['upper']:.3g}] "
         f"({100 * r['confidence']:g} %), relative error {100 * r['relative_error']:.1f} %, "
-        f"from {r['simulated']} simulated scenarios ({r['adaptation_scenarios']} adapting, "
-        f"{r['estimation_scenarios']} estimating; {r['failures_sampled']} failures sampled, "
-        f"effective sample size {r['effective_sample_size']:.0f})",
+        f"from {r['simulated']} simulated scenarios ({spent})",
         "",
         f"plain Monte Carlo with the same relative error: about "
         f"{r['plain_mc_for_same_relative_error']} scenarios",
@@ -186,7 +198,7 @@ def markdown(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write(out: Path, result: dict, sha256: str) -> None:
+def write(out: Path, result: dict, sha256: str) -> None:
     """estimate.json and estimate.md; in a finished results folder of the same campaign
     (same sha256), with the folder's own plain figure beside it (the report shows both)."""
     from verify.analysis.stats import clopper_pearson

@@ -1,0 +1,151 @@
+"""Adaptive multilevel splitting: unbiased on a chain whose probability is known exactly,
+runs continued from saved states are the engine's own runs, and the estimate agrees with
+a plain campaign of the same mission."""
+
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from clirun import run_cli
+
+from verify.rare.splitting import Run, split, summary
+
+FIXTURE = Path(__file__).parent / "fixtures" / "tiny_designed"
+D22 = 'name = "D22"\npoint = [870.0, 660.0]\nheadings_deg = [40.0, 330.0, 0.0]'
+
+
+class Ruin:
+    """Gambler's ruin: from 0, +1 with probability p, else -1, until -b or +a; the score
+    is the highest point so far minus a (>= 0: +a was reached). Integer scores: ties
+    everywhere, the case the generalized algorithm exists for."""
+
+    def __init__(self, p, a, b, rng):
+        self.p, self.a, self.b, self.rng = p, a, b, rng
+        self.state: list[tuple[int, int]] = []  # (position, highest so far)
+
+    def exact(self) -> float:
+        r = (1 - self.p) / self.p
+        return (r**self.b - 1) / (r ** (self.a + self.b) - 1)
+
+    def scenario_equivalents(self) -> float:
+        return 0.0
+
+    def keep(self, handles):
+        return None
+
+    def start(self, m):
+        self.state += [(0, 0)] * m
+        return np.arange(len(self.state) - m, len(self.state))
+
+    def continued(self, handles):
+        runs = []
+        for h in handles:
+            x, top = self.state[h]
+            scores, saved = [top - self.a], [h]
+            while -self.b < x < self.a:
+                x += 1 if self.rng.random() < self.p else -1
+                if x > top:
+                    top = x
+                    self.state.append((x, top))
+                    scores.append(top - self.a)
+                    saved.append(len(self.state) - 1)
+            runs.append(Run(np.array(scores, float), np.array(saved)))
+        return runs
+
+
+def test_splitting_is_unbiased_where_the_probability_is_known():
+    """400 estimates of 100 runs of a walk that reaches +14 before -2 with probability
+    1.906e-3: their mean within 3 standard errors of it (measured: 0.96 below), and
+    Student's interval over 8 of them holds it about as often as it says. Seeded mistake
+    tried: a level's factor counted as 1 - k/N (the k asked for) instead of 1 - K/N (all
+    the runs at or below the level, ties included): 3.3e-3, far outside."""
+    rng = np.random.default_rng(5)
+    walk = Ruin(0.4, 14, 2, rng)
+    reps = split(walk, 100, 400, rng)
+    s = summary(reps, 0.0, 0.95)
+    exact = walk.exact()
+    assert exact == pytest.approx(1.906e-3, rel=1e-3)
+    assert abs(s["estimate"] - exact) < 3 * s["standard_error"], (s["estimate"], exact)
+    held = [summary(reps[i : i + 8], 0.0, 0.95) for i in range(0, 400, 8)]
+    cover = np.mean([h["lower"] <= exact <= h["upper"] for h in held])
+    assert cover >= 0.85, cover
+
+
+def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
+    """Lanes at different blocks side by side: a state saved after 3 blocks and continued
+    with its own key is, 4 blocks later, the state the engine's plain segment reaches
+    after 7 (exactly); the host store gives back every byte of a state."""
+    from campaign_files import tiny_campaign
+
+    from verify.engine import simulate as E
+    from verify.engine.campaign import load_campaign
+    from verify.engine.runner import horizons
+    from verify.rare.splitting import EngineRuns, _Store
+
+    campaign = load_campaign(tiny_campaign(tmp_path))
+    runs = EngineRuns(campaign, 64, 0, np.random.default_rng(0))
+    cm, steps = runs.cm, runs.block_steps
+    ids = np.arange(64)
+    keys, params, start, padding, cols = E.prepare_batch(campaign, cm, ids, 64)
+    _, horizon = horizons(campaign, cm, runs.ideal, cols, 64)
+    carry = E.init_carry(start, params, runs.ctx, padding, horizon)
+    plain = E.make_segment(steps, blocks=7)(carry, keys, params, runs.ctx, 0)[0]
+    saving = E.make_saving_segment(steps, 4)
+    after3 = jax.tree.map(
+        lambda a: a[2], saving(carry, keys, params, runs.ctx, np.zeros(64, np.int32))[0]
+    )
+    store = _Store()
+    back = store.load(store.save(jax.tree.map(np.asarray, after3), ids, np.full(64, 3)))
+    mixed = jax.tree.map(  # odd lanes from the saved state at block 3, even from block 0
+        lambda a, b: np.where(np.reshape(ids % 2 == 1, (-1,) + (1,) * (a.ndim - 1)), b, a),
+        jax.tree.map(np.asarray, carry),
+        back,
+    )
+    first = np.where(ids % 2 == 1, 3, 0).astype(np.int32)
+    out = jax.tree.map(lambda a: a[3], saving(mixed, keys, params, runs.ctx, first)[0])
+    for got, want in zip(jax.tree.leaves(out), jax.tree.leaves(plain), strict=True):
+        np.testing.assert_array_equal(np.asarray(got)[1::2], np.asarray(want)[1::2])
+    moved = np.asarray(out.sim.boat.x)[1::2] != np.asarray(after3.sim.boat.x)[1::2]
+    assert moved.all()  # the odd lanes did sail on
+
+
+def test_the_splitting_estimate_agrees_with_a_plain_campaign(tmp_path, capsys):
+    """The tiny bay with site D22's first heading 80 deg wrong collides in a few runs in
+    a hundred: the splitting estimate from 256 first runs against a plain campaign of
+    2048 (measured: plain 7.6 % [6.5, 8.9])."""
+    folder = tmp_path / "m"
+    shutil.copytree(FIXTURE, folder)
+    mission = folder / "mission.toml"
+    mission.write_text(mission.read_text().replace(D22, D22.replace("[40.0,", "[120.0,")))
+    shutil.copy(Path(__file__).parents[1] / "campaigns" / "tiny" / "campaign.toml", folder)
+    campaign = folder / "campaign.toml"
+    plain = tmp_path / "plain"
+    args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
+    assert run_cli([*args, "--quiet"], capsys)[0] == 0
+    code, out, err = run_cli(
+        ["estimate", campaign, "--out", plain, "--method", "splitting", "--budget", "256"],
+        capsys,
+    )
+    assert code == 0, err
+    r = json.loads((plain / "estimate.json").read_text())
+    p = r["plain"]
+    assert p["failures"] > 50 and r["property"] == "collision"
+    assert r["lower"] <= p["rate"] <= r["upper"], (r["estimate"], r["lower"], r["upper"], p)
+    assert len(r["replicates"]) == 8 and r["simulated"] > 256 and r["boat_steps"] > 0
+    assert "Splitting estimate" in out and "level" in err
+    assert run_cli(["report", plain], capsys)[0] == 0
+    assert "Splitting estimate" in (plain / "report" / "index.html").read_text()
+
+
+@pytest.mark.parametrize("args", [["--property", "any"], ["--budget", "16"], ["--budget", "-1"]])
+def test_splitting_refuses_what_it_cannot_do(tmp_path, capsys, args):
+    from campaign_files import tiny_campaign
+
+    c = tiny_campaign(tmp_path / "in")
+    out = tmp_path / "e"
+    code, _, err = run_cli(["estimate", c, "--out", out, "--method", "splitting", *args], capsys)
+    assert code == 2 and err.count("\n") == 1 and err.startswith("sailverify: error:"), err
+    assert not out.exists()
