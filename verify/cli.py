@@ -441,7 +441,8 @@ def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop
     "splitting, which estimates collisions only].",
 )
 def estimate_command(campaign_file: Path, out: Path, method, budget, seed, prop):
-    """Estimate a small failure probability with far fewer scenarios than plain Monte Carlo."""
+    """Estimate a small failure probability (importance sampling or splitting): the
+    estimate, its interval, and its cost beside plain Monte Carlo's for the same error."""
     _use_all_cores()
     from verify.engine.campaign import load_campaign
     from verify.rare import splitting
