@@ -23,6 +23,22 @@ def tiny_campaign(folder: Path, edits=(), mission_edits=()) -> Path:
     return folder / "campaign.toml"
 
 
+WRONG_D22 = 'name = "D22"\npoint = [870.0, 660.0]\nheadings_deg = [40.0, 330.0, 0.0]'
+
+
+def one_heading_wrong(folder: Path) -> Path:
+    """The tiny campaign on the designed tiny bay (tests/fixtures/tiny_designed) with site
+    D22's first heading 80 deg wrong (120 for 40): it collides in a few runs in a hundred
+    (plain 7.6 % [6.5, 8.9] of 2048). Returns the campaign file."""
+    shutil.copytree(ROOT / "tests" / "fixtures" / "tiny_designed", folder)
+    mission = folder / "mission.toml"
+    text = mission.read_text()
+    assert WRONG_D22 in text
+    mission.write_text(text.replace(WRONG_D22, WRONG_D22.replace("[40.0,", "[120.0,")))
+    shutil.copy(TINY / "campaign.toml", folder)
+    return folder / "campaign.toml"
+
+
 MISSION = """
 [mission]
 name = "{name}"

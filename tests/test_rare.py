@@ -2,20 +2,15 @@
 the importance-sampling estimate agrees with a plain campaign of the same mission."""
 
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from campaign_files import tiny_campaign
+from campaign_files import one_heading_wrong, tiny_campaign
 from clirun import run_cli
 
 from verify.engine.campaign import load_campaign, sample_columns
 from verify.rare.space import ProductBeta, Space
-
-FIXTURE = Path(__file__).parent / "fixtures" / "tiny_designed"
-D22 = 'name = "D22"\npoint = [870.0, 660.0]\nheadings_deg = [40.0, 330.0, 0.0]'
 
 
 def test_the_cube_maps_to_the_campaigns_own_sampling(tmp_path):
@@ -65,32 +60,35 @@ def test_falsify_refuses_bad_options(tmp_path, capsys, args):
     assert code == 2 and err.count("\n") == 1 and not (tmp_path / "f").exists()
 
 
-def test_importance_sampling_agrees_with_a_plain_campaign(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "method, budget, title",
+    [("is", 1024, "Importance-sampling estimate"), ("splitting", 256, "Splitting estimate")],
+)
+def test_the_estimate_agrees_with_a_plain_campaign(tmp_path, capsys, method, budget, title):
     """The designed tiny bay with one heading wrong enough to collide in a few runs in a
-    hundred: the estimate from 1024 scenarios, and its interval, against a plain campaign
-    of 2048 scenarios of the same mission (measured: plain 7.6 % [6.5, 8.9], estimate
-    7.2 % [6.0, 8.4])."""
-    folder = tmp_path / "m"
-    shutil.copytree(FIXTURE, folder)
-    mission = folder / "mission.toml"
-    text = mission.read_text()
-    assert D22 in text
-    mission.write_text(text.replace(D22, D22.replace("[40.0,", "[120.0,")))
-    shutil.copy(Path(__file__).parents[1] / "campaigns" / "tiny" / "campaign.toml", folder)
-    campaign = folder / "campaign.toml"
+    hundred: the estimate (importance sampling from 1024 scenarios; splitting from 256
+    first runs) and its interval against a plain campaign of 2048 scenarios of the same
+    mission (measured: plain 7.6 % [6.5, 8.9], importance sampling 7.2 % [6.0, 8.4])."""
+    campaign = one_heading_wrong(tmp_path / "m")
     plain = tmp_path / "plain"
     args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
     assert run_cli([*args, "--quiet"], capsys)[0] == 0
     code, out, err = run_cli(
-        ["estimate", campaign, "--out", plain, "--budget", "1024", "--property", "collision"],
+        ["estimate", campaign, "--out", plain, "--method", method, "--budget", str(budget)]
+        + ["--property", "collision"],
         capsys,
     )
     assert code == 0, err
     r = json.loads((plain / "estimate.json").read_text())
     p = r["plain"]
-    assert p["n"] == 2048 and p["failures"] > 10
+    assert p["n"] == 2048 and p["failures"] > 50 and r["property"] == "collision"
     assert r["lower"] <= p["rate"] <= r["upper"], (r["estimate"], r["lower"], r["upper"], p)
-    assert r["simulated"] == 1024 and r["adaptation_scenarios"] < 1024
+    if method == "is":
+        assert r["simulated"] == 1024 and r["adaptation_scenarios"] < 1024
+    else:  # the copies cost more than the first runs, and are counted
+        assert len(r["replicates"]) == 8 and r["simulated"] > 256 and r["boat_steps"] > 0
+        assert "level" in err
+    assert title in out
     # the folder's report shows it beside the plain figure
     assert run_cli(["report", plain], capsys)[0] == 0
-    assert "Importance-sampling estimate" in (plain / "report" / "index.html").read_text()
+    assert title in (plain / "report" / "index.html").read_text()

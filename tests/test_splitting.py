@@ -1,20 +1,14 @@
 """Adaptive multilevel splitting: unbiased on a chain whose probability is known exactly,
-runs continued from saved states are the engine's own runs, and the estimate agrees with
-a plain campaign of the same mission."""
-
-import json
-import shutil
-from pathlib import Path
+and runs continued from saved states are the engine's own runs (its agreement with a
+plain campaign: tests/test_rare.py)."""
 
 import jax
 import numpy as np
 import pytest
+from campaign_files import tiny_campaign
 from clirun import run_cli
 
 from verify.rare.splitting import Run, split, summary
-
-FIXTURE = Path(__file__).parent / "fixtures" / "tiny_designed"
-D22 = 'name = "D22"\npoint = [870.0, 660.0]\nheadings_deg = [40.0, 330.0, 0.0]'
 
 
 class Ruin:
@@ -78,8 +72,6 @@ def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
     """Lanes at different blocks side by side: a state saved after 3 blocks and continued
     with its own key is, 4 blocks later, the state the engine's plain segment reaches
     after 7 (exactly); the host store gives back every byte of a state."""
-    from campaign_files import tiny_campaign
-
     from verify.engine import simulate as E
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import horizons
@@ -112,38 +104,8 @@ def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
     assert moved.all()  # the odd lanes did sail on
 
 
-def test_the_splitting_estimate_agrees_with_a_plain_campaign(tmp_path, capsys):
-    """The tiny bay with site D22's first heading 80 deg wrong collides in a few runs in
-    a hundred: the splitting estimate from 256 first runs against a plain campaign of
-    2048 (measured: plain 7.6 % [6.5, 8.9])."""
-    folder = tmp_path / "m"
-    shutil.copytree(FIXTURE, folder)
-    mission = folder / "mission.toml"
-    mission.write_text(mission.read_text().replace(D22, D22.replace("[40.0,", "[120.0,")))
-    shutil.copy(Path(__file__).parents[1] / "campaigns" / "tiny" / "campaign.toml", folder)
-    campaign = folder / "campaign.toml"
-    plain = tmp_path / "plain"
-    args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
-    assert run_cli([*args, "--quiet"], capsys)[0] == 0
-    code, out, err = run_cli(
-        ["estimate", campaign, "--out", plain, "--method", "splitting", "--budget", "256"],
-        capsys,
-    )
-    assert code == 0, err
-    r = json.loads((plain / "estimate.json").read_text())
-    p = r["plain"]
-    assert p["failures"] > 50 and r["property"] == "collision"
-    assert r["lower"] <= p["rate"] <= r["upper"], (r["estimate"], r["lower"], r["upper"], p)
-    assert len(r["replicates"]) == 8 and r["simulated"] > 256 and r["boat_steps"] > 0
-    assert "Splitting estimate" in out and "level" in err
-    assert run_cli(["report", plain], capsys)[0] == 0
-    assert "Splitting estimate" in (plain / "report" / "index.html").read_text()
-
-
 @pytest.mark.parametrize("args", [["--property", "any"], ["--budget", "16"], ["--budget", "-1"]])
 def test_splitting_refuses_what_it_cannot_do(tmp_path, capsys, args):
-    from campaign_files import tiny_campaign
-
     c = tiny_campaign(tmp_path / "in")
     out = tmp_path / "e"
     code, _, err = run_cli(["estimate", c, "--out", out, "--method", "splitting", *args], capsys)
