@@ -68,6 +68,14 @@ def test_splitting_is_unbiased_where_the_probability_is_known():
     assert cover >= 0.85, cover
 
 
+def test_splitting_that_never_reaches_the_event_bounds_nothing():
+    """A walk that never rises: every run ends at the same score, all are dropped at the
+    first level, and the estimate 0 comes with no upper end (not [0, 0])."""
+    rng = np.random.default_rng(0)
+    s = summary(split(Ruin(0.0, 3, 2, rng), 20, 4, rng), 0.0, 0.95)
+    assert s["estimate"] == 0.0 and s["lower"] == 0.0 and s["upper"] == np.inf
+
+
 def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
     """Lanes at different blocks side by side: a state saved after 3 blocks and continued
     with its own key is, 4 blocks later, the state the engine's plain segment reaches

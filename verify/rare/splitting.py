@@ -132,7 +132,7 @@ def split(system, n: int, replicates: int, rng, event: float = 0.0, share=SHARE,
 
 def summary(reps, event: float, confidence: float) -> dict:
     """The mean of the replicates' estimates, its standard error and Student's t
-    interval (lower end at least 0)."""
+    interval (lower end at least 0; no upper end when every estimate is 0)."""
     from scipy.stats import t as student
 
     p = np.array([rep.estimate(event) for rep in reps])
@@ -144,7 +144,8 @@ def summary(reps, event: float, confidence: float) -> dict:
         "standard_error": se,
         "relative_error": se / mean if mean > 0 else math.inf,
         "lower": max(0.0, mean - h),
-        "upper": mean + h,
+        # no estimate reached a collision: they say nothing of how rare it is
+        "upper": mean + h if mean > 0 else math.inf,
         "replicates": [float(x) for x in p],
         "levels_per_replicate": [len(rep.levels) for rep in reps],
         "failures_sampled": int(sum(sum(q.score >= event for q in rep.paths) for rep in reps)),
@@ -181,7 +182,6 @@ class EngineRuns:
         self.block_steps = max(1, round(SAVE_S / campaign.dt_s))
         self.segment = E.make_saving_segment(self.block_steps, SAVE_BLOCKS, least_clearance)
         self.score = jax.jit(least_clearance)
-        self.margin = float(campaign.mission.hull_margin_m)
         self.steps = 0  # boat-steps simulated
         self.plain_steps: list[int] = []  # lengths of the first runs (plain ones)
         self.store = _Store()
