@@ -53,9 +53,9 @@ class Ruin:
 def test_splitting_is_unbiased_where_the_probability_is_known():
     """400 estimates of 100 runs of a walk that reaches +14 before -2 with probability
     1.906e-3: their mean within 3 standard errors of it (measured: 0.96 below), and
-    Student's interval over 8 of them holds it about as often as it says. Seeded mistake
-    tried: a level's factor counted as 1 - k/N (the k asked for) instead of 1 - K/N (all
-    the runs at or below the level, ties included): 3.3e-3, far outside."""
+    Student's interval over 8 of them holds it about as often as it says (measured: 48 of
+    50). Seeded mistake tried: a level's factor counted as 1 - k/N (the k asked for)
+    instead of 1 - K/N (all the runs at or below the level, ties included): 0.23, failed."""
     rng = np.random.default_rng(5)
     walk = Ruin(0.4, 14, 2, rng)
     reps = split(walk, 100, 400, rng)
@@ -79,7 +79,8 @@ def test_splitting_that_never_reaches_the_event_bounds_nothing():
 def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
     """Lanes at different blocks side by side: a state saved after 3 blocks and continued
     with its own key is, 4 blocks later, the state the engine's plain segment reaches
-    after 7 (exactly); the host store gives back every byte of a state."""
+    after 7 (exactly); the host store gives back every byte of a state. Seeded mistake
+    tried: every lane's noise drawn for the first lane's block: fails."""
     from verify.engine import simulate as E
     from verify.engine.campaign import load_campaign
     from verify.engine.runner import horizons
