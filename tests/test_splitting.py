@@ -113,10 +113,19 @@ def test_a_run_continued_from_a_saved_state_is_the_engines_own_run(tmp_path):
     assert moved.all()  # the odd lanes did sail on
 
 
-@pytest.mark.parametrize("args", [["--property", "any"], ["--budget", "16"], ["--budget", "-1"]])
-def test_splitting_refuses_what_it_cannot_do(tmp_path, capsys, args):
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--method", "splitting", "--property", "any"],
+        ["--method", "splitting", "--budget", "16"],
+        ["--method", "splitting", "--budget", "0"],
+        ["--method", "splitting", "--budget", "-1"],
+        ["--method", "is", "--budget", "0"],  # not the default budget instead
+    ],
+)
+def test_estimate_refuses_what_it_cannot_do(tmp_path, capsys, args):
     c = tiny_campaign(tmp_path / "in")
     out = tmp_path / "e"
-    code, _, err = run_cli(["estimate", c, "--out", out, "--method", "splitting", *args], capsys)
+    code, _, err = run_cli(["estimate", c, "--out", out, *args], capsys)
     assert code == 2 and err.count("\n") == 1 and err.startswith("sailverify: error:"), err
     assert not out.exists()

@@ -457,10 +457,12 @@ def estimate_command(campaign_file: Path, out: Path, method, budget, seed, prop)
         )
     campaign = load_campaign(campaign_file)
     log = lambda m: click.echo(m, err=True)  # noqa: E731
+    if budget is None:  # each method's own default (a budget of 0 is refused, not replaced)
+        budget = 4096 if method == "splitting" else 8192
     if method == "splitting":
-        result = splitting.estimate(campaign, out, budget or 4096, seed, log=log)
+        result = splitting.estimate(campaign, out, budget, seed, log=log)
     else:
-        result = estimate(campaign, out, budget or 8192, seed, prop or "any", log=log)
+        result = estimate(campaign, out, budget, seed, prop or "any", log=log)
     click.echo(markdown(result), nl=False)
     return 0
 
