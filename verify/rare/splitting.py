@@ -71,7 +71,6 @@ class Replicate:
     paths: list[Run]
     factor: float = 1.0
     levels: list[float] = field(default_factory=list)
-    dropped: list[int] = field(default_factory=list)
     done: bool = False
 
     def estimate(self, event: float) -> float:
@@ -87,7 +86,7 @@ def split(system, n: int, replicates: int, rng, event: float = 0.0, share=SHARE,
     first = system.continued(system.start(n * replicates))
     reps = [Replicate(first[r * n : (r + 1) * n]) for r in range(replicates)]
     for _ in range(MAX_LEVELS):
-        asks = []  # (replicate, index of the dropped run, state to continue)
+        asks = []  # (replicate, index of the dropped run, handle of the state to continue)
         for r, rep in enumerate(reps):
             if rep.done:
                 continue
@@ -99,17 +98,16 @@ def split(system, n: int, replicates: int, rng, event: float = 0.0, share=SHARE,
             drop = np.nonzero(scores <= level)[0]
             keep = np.nonzero(scores > level)[0]
             rep.levels.append(level)
-            rep.dropped.append(len(drop))
             rep.factor *= 1.0 - len(drop) / n
             if len(keep) == 0:
                 rep.done = True
                 continue
             for i in drop:
                 parent = rep.paths[int(rng.choice(keep))].after(level)
-                asks.append((r, int(i), parent))
+                asks.append((r, int(i), int(parent.handles[0])))
         if not asks:
             break
-        news = system.continued(np.array([int(p.handles[0]) for _, _, p in asks]))
+        news = system.continued(np.array([h for _, _, h in asks]))
         for (r, i, _), new in zip(asks, news, strict=True):
             reps[r].paths[i] = new  # begins at the state it was copied from
         for rep in reps:  # saved states at or below a level are never continued again
@@ -249,7 +247,7 @@ class EngineRuns:
                 jobs = np.array([pending.pop() for _ in idle])
                 h = handles[jobs]
                 put = self.store.load(h)
-                carry = jax.tree.map(lambda a, b, at=idle: _put(a, at, b), carry, put)
+                carry = E._scatter(carry, idle, put)
                 job[idle], block[idle] = jobs, self.store.block[h]
                 origin[idle], ids[idle] = self.store.origin[h], self._fresh_ids(len(idle))
                 best[idle] = np.asarray(self.score(put, self.ctx))
@@ -295,12 +293,6 @@ def least_clearance(carry, ctx):
     mean of the clearance now and the least along the boat's course 10 s (or 5 to 30 s)
     ahead, which favours boats heading for land: no better (docs/rare-events.md)."""
     return ctx.checks.hull_margin - carry.rec.min_clearance
-
-
-def _put(a, at, b):
-    a = np.array(a)
-    a[at] = b
-    return a
 
 
 class _Store:
