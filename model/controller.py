@@ -81,6 +81,16 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   ``irons_skip`` (30 deg) from the estimate is skipped: the next one in the list's order
   is taken, unless every heading of the site is that near. ``irons_memory`` 0 turns all
   three off.
+* Slow headings (``check_slow``, off by default): the course check also misses when the
+  progress along the heading over its window is below ``check_slow`` times the boat's
+  best recent speed (the fastest sail trial on any heading, fading linearly to nothing
+  over ``fast_memory``, 600 s). A heading 30 deg off the wind passes the course check
+  (the boat crawls along it at a fifth of its close-hauled speed) and would be held for
+  good; with 0.4 it is given up for the next one.
+* Resuming (``resume``, off by default; 1: on): a boat that re-enters the site it has
+  just left takes the heading it held there, not the list's first. A beat zigzags
+  between two cells, and each return would otherwise try the first heading again (often
+  the one that stalled or crawled) before the one that worked.
 * Integral rudder (``rudder_ki``, default 0 = the paper's proportional rudder): the
   integral of the error since the heading change (conditional integration: it grows
   only while the command stays inside the rudder's limits, and not past 90 degrees of
@@ -188,6 +198,9 @@ class ControllerParams(NamedTuple):
     irons_sheet: float = 0.0  # sheet held for a stall window after one (rad): hauled flat
     irons_clear: float = deg_to_rad(45.0)  # ... or until the bow is this far off the wind (rad)
     irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
+    check_slow: float = 0.0  # a check also misses below this x the recent best speed (-); 0: off
+    fast_memory: float = 600.0  # the recent best speed forgets over this (s, > 0)
+    resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
 
 
 # The paper's literal controller (`[controller] preset = "paper"`): no hysteresis, no
@@ -200,6 +213,8 @@ PAPER = dict(
     sweep_stop=0.0,
     rudder_ki=0.0,
     irons_memory=0.0,
+    check_slow=0.0,
+    resume=0.0,
 )
 
 
@@ -234,6 +249,9 @@ class ControllerState(NamedTuple):
     upwind: jnp.ndarray  # compass at the last stall: where the wind comes from, roughly (rad)
     upwind_age: jnp.ndarray  # time since that stall (s); inf: none yet
     bearing_away: jnp.ndarray  # bool: the sheet is at irons_sheet to bear away from it
+    fast: jnp.ndarray  # the best trial speed of recent trials, any heading (m/s), fading
+    left_site: jnp.ndarray  # int32, the site left at the last site change (NO_SITE: none)
+    left_idx: jnp.ndarray  # int32, the heading index held there when it was left
 
 
 class Commands(NamedTuple):
@@ -287,6 +305,9 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         upwind=zero,
         upwind_age=zero + jnp.inf,
         bearing_away=izero > 0,
+        fast=zero,
+        left_site=izero + NO_SITE,
+        left_idx=izero,
     )
 
 
@@ -456,6 +477,8 @@ def _sail_search(
     # A finished trial starts the next one at once, measuring from this fix; so does the
     # end of the wait.
     next_trial = done | start
+    # the boat's recent best speed on any heading: what a heading it is worth holding makes
+    fading = cs.fast * (1.0 - dt / cp.fast_memory)
 
     new = dict(
         phase=jnp.where(start, SWEEP, jnp.where(done, phase_next, cs.phase)),
@@ -471,6 +494,7 @@ def _sail_search(
         off_course_t=jnp.where(
             compass_ok, jnp.where(on_course, 0.0, cs.off_course_t + dt), cs.off_course_t
         ),
+        fast=jnp.where(done, jnp.maximum(fading, speed), fading),
     )
     # A heading change restarts the search: wait for the boat to come on course, holding
     # the trim it had (best_sheet is kept), then sweep; or, for a close new target,
@@ -489,6 +513,7 @@ def _sail_search(
         # a heading change does not reset it: a boat its sail holds cannot turn onto the
         # new heading either (and a stall check would otherwise reset it forever)
         off_course_t=cs.off_course_t,
+        fast=fading,
     )
     return {k: jnp.where(restart, reset[k], v).astype(v.dtype) for k, v in new.items()}
 
@@ -519,6 +544,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     along = dx * lookup.east[old_at, cs.heading_idx] + dy * lookup.north[old_at, cs.heading_idx]
     dist = jnp.sqrt(dx * dx + dy * dy)
     missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
+    # ... or on course but slow: far below what the boat made on its best recent heading
+    missed = missed | (along < cp.check_slow * cs.fast * cp.check_window)
     # stall check: every stall_window of GPS time, a boat that moved less than
     # stall_speed * stall_window has no way on: its compass is the new estimate of the
     # wind's direction. During the grace period, a boat on its heading (by the compass)
@@ -540,9 +567,15 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
     switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
+    # back in the site it has just left, the boat takes the heading it held there
+    resumed = (cp.resume > 0.0) & (site == cs.left_site)
     heading_idx = jnp.where(
-        site_changed, 0, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
+        site_changed,
+        jnp.where(resumed, cs.left_idx, 0),
+        jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx),
     ).astype(jnp.int32)
+    left_site = jnp.where(site_changed, cs.site, cs.left_site).astype(jnp.int32)
+    left_idx = jnp.where(site_changed, cs.heading_idx, cs.left_idx).astype(jnp.int32)
     restart = site_changed | switched
     heading_idx = jnp.where(
         restart,
@@ -592,6 +625,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         upwind=upwind,
         upwind_age=upwind_age,
         bearing_away=bearing_away,
+        left_site=left_site,
+        left_idx=left_idx,
         **search,
     )
     out = ControllerOutput(

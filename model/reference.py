@@ -130,6 +130,9 @@ def controller_init(cp):
         "upwind": 0.0,
         "upwind_age": math.inf,
         "bearing_away": False,
+        "fast": 0.0,
+        "left_site": -1,
+        "left_idx": 0,
     }
 
 
@@ -215,6 +218,7 @@ def controller_step(c, r, table, cp, dt):
                 site = nearest
     site_changed = site != old_site
     c_heading_before = c["heading_idx"]
+    c_left_idx = c["left_idx"]
 
     # Course check of the heading held so far.
     switched = False
@@ -251,8 +255,15 @@ def controller_step(c, r, table, cp, dt):
                 cog = math.atan2(dy, dx)
                 target = headings[old_site][c["heading_idx"]]
                 switched = abs(_wrap(cog - target)) > cp["check_tol"]
+                # on course, but far slower than the boat's best recent heading
+                along = dx * math.cos(target) + dy * math.sin(target)
+                slow = along < cp["check_slow"] * c["fast"] * cp["check_window"]
+                switched = switched or slow
     if site_changed:
-        c["heading_idx"] = 0
+        # back in the site it has just left: the heading it held there
+        resumed = cp["resume"] > 0.0 and site == c["left_site"]
+        c["left_site"], c["left_idx"] = old_site, c["heading_idx"]
+        c["heading_idx"] = c_left_idx if resumed else 0
     elif switched:
         c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
     restart = site_changed or switched
@@ -286,7 +297,8 @@ def controller_step(c, r, table, cp, dt):
     target = headings[site][c["heading_idx"]] if site >= 0 else 0.0
     error = _wrap(target - r["compass"])
 
-    # Sail search.
+    # Sail search (and the boat's recent best speed, fading).
+    c["fast"] *= 1.0 - dt / cp["fast_memory"]
     if restart:
         keep_trim = old_target is not None and abs(_wrap(target - old_target)) < cp["sail_keep"]
         _restart_search(c, gx, gy, keep_trim)
@@ -313,6 +325,7 @@ def controller_step(c, r, table, cp, dt):
                 _mark(c, gx, gy)
             if c["trial_t"] >= cp["sail_settle"] + cp["sail_dwell"]:
                 speed = _fitted_speed(c, p, dt)
+                c["fast"] = max(c["fast"], speed)
                 sheet = held_sheet(
                     {**c, "off_course_t": off_before, "bearing_away": away_before}, cp
                 )

@@ -176,6 +176,9 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         upwind=f(np.zeros(n)),  # drawn below
         upwind_age=f(np.zeros(n)),
         bearing_away=np.zeros(n, bool),
+        fast=f(np.zeros(n)),  # these three drawn below
+        left_site=np.zeros(n, np.int32),
+        left_idx=np.zeros(n, np.int32),
     )
     state = SimState(
         boat=boat,
@@ -210,6 +213,19 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         upwind=f(u(-math.pi, math.pi)),
         upwind_age=f(np.where(never, np.inf, near_end)),
         bearing_away=u(0, 1) < 0.5,
+    )
+    # drawn after the rest, likewise: the slow check and the return to the site just left
+    cp = cp._replace(
+        check_slow=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 1.0))),
+        fast_memory=f(u(10.0, 1000.0)),
+        resume=f(rng.choice([0.0, 1.0], n)),
+    )
+    left = np.where(u(0, 1) < 0.5, nearest, rng.integers(-1, n_sites, n))
+    left_count = np.where(left >= 0, lookup.counts[np.maximum(left, 0)], 1)
+    ctrl = ctrl._replace(
+        fast=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 3.0))),
+        left_site=left.astype(np.int32),
+        left_idx=(rng.integers(0, 1 << 20, n) % left_count).astype(np.int32),
     )
     state = state._replace(ctrl=ctrl)
     params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)

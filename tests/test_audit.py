@@ -115,10 +115,12 @@ ROUTE = [
 ]
 # its controller: no sheet under 25 deg (with less the sail's torque beats the rudder on
 # every heading and the boat runs off downwind), the sweep's early end, the wind's estimate
-# from stalls, and a site margin that keeps a beat's tacks 100 m apart at a cell's edge
+# from stalls, a site margin that keeps a beat's tacks 200 m apart at a cell's edge, the
+# slow check (a heading 30 deg off the wind is sailable, but the boat crawls along it)
+# and the heading resumed on a return to the cell just left (a beat zigzags between two)
 ROUTE_CONTROLLER = (
     "\n[controller]\nsheet_min_deg = 25.0\nsweep_stop = 0.7\nirons_memory_s = 600.0\n"
-    "site_margin_m = 100.0\n"
+    "site_margin_m = 200.0\ncheck_slow = 0.4\nresume_heading = 1.0\n"
 )
 
 
@@ -140,18 +142,21 @@ def test_wind_sweep_runs_the_engine_for_every_direction(tmp_path, capsys):
     # head-to-wind starts stay in irons (no waves) and are excused, nothing else is
     excused = [r for r in result["sweep"] if r["excused"]]
     assert excused and all(r["cause"] == "in_irons" for r in excused)
-    assert code == (0 if sw["reached"] == sw["runs"] else 1)
+    sites_ok = all(site["verdict"] == "pass" for site in result["sites"])
+    assert code == (0 if sw["reached"] == sw["runs"] and sites_ok else 1)
     # each run has four ideal times: a 3 km beat in 0.25 m/s of wind gets about 7 hours
     beat = [r for r in result["sweep"] if r["wind_from_deg"] == 90 and r["wind_speed_mps"] == 0.25]
     assert all(25000 < r["horizon_s"] < 27000 for r in beat)
-    # Every run arrives, dead upwind included (a beat of tacks 45 deg off the wind), but
-    # for winds 30 deg either side of dead upwind: there this layout's first heading, east,
-    # is 30 deg off the wind, sailable but slow, and the zigzag between the route's and a
-    # flank's cells is slower than four ideal times. (With a 5 deg sheet after a stall and
-    # two hours a run, before, 75 of the 144 arrived and no beat did.)
-    missed = {r["wind_from_deg"] for r in result["sweep"] if r["outcome"] != "reached"}
-    assert missed - {60.0, 120.0} == {r["wind_from_deg"] for r in excused} - {60.0, 120.0}
-    assert sw["reached"] >= 120
+    # Every run arrives within four ideal times, dead upwind included (a beat of tacks 45
+    # deg off the wind), and 30 deg either side of it, where the layout's first heading,
+    # east, is sailable but slow: the slow check gives it up, and resuming keeps the
+    # zigzag between the route's and a flank's cells on the headings that work. (Without
+    # those two and with a 100 m margin, before: 120 of 144, those two winds failing;
+    # with a 5 deg sheet after a stall and two hours a run, 75, and no beat arrived.)
+    # (The static progress check, which follows each cell's first sailable heading and
+    # knows no slow check, still sees cycles round the ring: that verdict is its own.)
+    assert sw["reached"] == sw["runs"]
+    assert all(r["outcome"] == "reached" for r in result["sweep"] if not r["excused"])
 
 
 def test_sweep_speeds_come_from_the_campaign_and_are_named(tmp_path, capsys):

@@ -58,6 +58,8 @@ typedef struct {
     float off_course_t, stall_t, stall_x, stall_y, rudder_i;
     float upwind, upwind_age; /* compass at the last stall (rad), time since (s) */
     int32_t bearing_away;     /* nonzero: the sheet is at SV_IRONS_SHEET to bear away */
+    float fast;               /* best recent trial speed, any heading (m/s), fading */
+    int32_t left_site, left_idx; /* the site left last, and the heading held there */
 } sv_state;
 
 enum { SV_WAIT = 0, SV_SWEEP = 1, SV_TRY = 2, SV_REF = 3, SV_NO_SITE = -1 };
@@ -154,6 +156,9 @@ void sv_init(sv_state *s)
     s->upwind = 0.0f;
     s->upwind_age = INFINITY;
     s->bearing_away = 0;
+    s->fast = 0.0f;
+    s->left_site = SV_NO_SITE;
+    s->left_idx = 0;
 }
 
 static float site_d2(int32_t i, float x, float y)
@@ -200,7 +205,9 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const float dx = gx - c.check_x, dy = gy - c.check_y;
     const float along = dx * sv_east[old_at][c.heading_idx] + dy * sv_north[old_at][c.heading_idx];
     const float dist = sqrtf(dx * dx + dy * dy);
-    const int missed = along < dist * SV_CHECK_COS_TOL || dist == 0.0f;
+    /* off course, not moved, or on course but far slower than the best recent heading */
+    const int missed = along < dist * SV_CHECK_COS_TOL || dist == 0.0f
+        || along < SV_CHECK_SLOW * c.fast * SV_CHECK_WINDOW;
     /* stall check: no way on over a window gives the wind's estimate (the compass); on
      * its heading during the grace period, the boat has stalled on it */
     float stall_t = fix ? c.stall_t + dt : c.stall_t;
@@ -223,7 +230,10 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const int switched = ((due && missed) || (stall_due && stalled)) && !site_changed;
     int32_t heading_idx = c.heading_idx;
     if (site_changed) {
-        heading_idx = 0;
+        /* back in the site it has just left: the heading it held there */
+        heading_idx = (SV_RESUME > 0.0f && site == c.left_site) ? c.left_idx : 0;
+        s->left_site = c.site;
+        s->left_idx = c.heading_idx;
     } else if (switched) {
         heading_idx = (c.heading_idx + 1) % sv_counts[at];
     }
@@ -262,6 +272,7 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const int on_course = in->compass_ok != 0 && fabsf(error) <= SV_SAIL_ON_COURSE;
     const float east = sv_east[at][heading_idx], north = sv_north[at][heading_idx];
     const int keep = c.site >= 0 && fabsf(wrap_pi(target - old_target)) < SV_SAIL_KEEP;
+    s->fast = c.fast * (1.0f - dt / SV_FAST_MEMORY);
     if (restart) {
         /* wait for the boat to come on course, holding its trim (best_sheet kept), or
          * re-measure the trim at once when the new target is close to the old one */
@@ -310,6 +321,7 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
                 ? (s->fit_n * s->fit_tp - s->fit_t * s->fit_p) / den
                 : p / age;
             const float held = sheet_command(&c);
+            s->fast = s->fast > speed ? s->fast : speed;
             const int better = speed > c.best_speed;
             if (c.phase == SV_SWEEP) {
                 if (better) {
@@ -420,6 +432,9 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_IRONS_SHEET {_f(cp.irons_sheet)}",
         f"#define SV_IRONS_CLEAR {_f(cp.irons_clear)}",
         f"#define SV_IRONS_SKIP {_f(cp.irons_skip)}",
+        f"#define SV_CHECK_SLOW {_f(cp.check_slow)}",
+        f"#define SV_FAST_MEMORY {_f(cp.fast_memory)}",
+        f"#define SV_RESUME {_f(cp.resume)}",
         "",
         "/* reference points (m) of the sites, in order */",
         f"static const float sv_points[SV_N_SITES][2] = {{\n{rows(pts)}\n}};",

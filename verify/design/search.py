@@ -51,6 +51,11 @@ CONTROLLER_TRIES = (
     {"site_margin": 150.0},
     {"rudder_gain": 2.0},
     {"rudder_gain": 4.0},
+    # give up a heading the boat crawls along, and resume the heading held in the cell
+    # just left: a beat in open water with wide tacks (the audit's test mission arrives
+    # in every run of its sweep with these and a 200 m margin)
+    {"check_slow": 0.4, "resume": 1.0},
+    {"site_margin": 200.0},
 )
 MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes cost compile time)
 ALTERNATIVES = 6  # candidate lists kept per site
