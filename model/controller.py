@@ -83,10 +83,10 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   three off.
 * Slow headings (``check_slow``, off by default): the course check also misses when the
   progress along the heading over its window is below ``check_slow`` times the boat's
-  best recent speed (the fastest sail trial on any heading, fading linearly to nothing
-  over ``fast_memory``, 600 s). A heading 30 deg off the wind passes the course check
-  (the boat crawls along it at a fifth of its close-hauled speed) and would be held for
-  good; with 0.4 it is given up for the next one.
+  best recent speed (the fastest sail trial on any heading, fading exponentially with
+  the time constant ``fast_memory``, 600 s). A heading 30 deg off the wind passes the
+  course check (the boat crawls along it at a fifth of its close-hauled speed) and
+  would be held for good; with 0.4 it is given up for the next one.
 * Resuming (``resume``, off by default; 1: on): a boat that re-enters the site it has
   just left takes the heading it held there, not the list's first. A beat zigzags
   between two cells, and each return would otherwise try the first heading again (often
@@ -199,7 +199,7 @@ class ControllerParams(NamedTuple):
     irons_clear: float = deg_to_rad(45.0)  # ... or until the bow is this far off the wind (rad)
     irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
     check_slow: float = 0.0  # a check also misses below this x the recent best speed (-); 0: off
-    fast_memory: float = 600.0  # the recent best speed forgets over this (s, > 0)
+    fast_memory: float = 600.0  # time constant of that best speed's fading (s, > 0)
     resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
 
 
