@@ -177,3 +177,36 @@ def test_controller_never_reads_the_wind():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(n1.ctrl.rudder), np.asarray(n2.ctrl.rudder))
     assert float(n1.boat.x) != float(n2.boat.x)
+
+
+def _crawl(speed, cp):
+    """A boat in site 0 on its first heading (east, by the compass and over ground) at
+    ``speed`` m/s, having made 1 m/s on its best recent trial: ticks of its heading switches."""
+    s = controller_init(F(0.0), cp)._replace(fast=F(1.0))
+    _, outs = drive([reading(speed * k, 0.0) for k in range(100)], cp, state=s)
+    return ticks_where(outs, "heading_switched")
+
+
+def test_a_heading_the_boat_crawls_along_is_given_up_by_the_slow_check():
+    slow = CP._replace(check_slow=F(0.4))
+    # 4 m in the 20 s window after the 10 s grace, below 0.4 x 0.95 m/s (1 m/s faded over
+    # 30 s with the 600 s time constant) x 20 s = 7.6 m: the check misses, every 30 s
+    assert _crawl(0.2, slow) == [30, 60, 90]
+    # on course, it passes the plain check however slow; and 0.5 m/s is fast enough
+    assert _crawl(0.2, CP) == []
+    assert _crawl(0.5, slow) == []
+
+
+def test_a_boat_back_in_the_site_it_left_takes_the_heading_it_held_there():
+    # south in site 0 for 30 s: its check fails, heading 1 (north); then a fix in site 1
+    # (its first heading), then site 0 again
+    rs = [reading(0.0, -float(k)) for k in range(31)]
+    rs += [reading(1000.0, -30.0), reading(0.0, -30.0)]
+
+    def back(cp):
+        states, _ = drive(rs, cp)
+        assert [int(s.site) for s in states[-3:]] == [0, 1, 0]
+        return int(states[-3].heading_idx), int(states[-2].heading_idx), int(states[-1].heading_idx)
+
+    assert back(CP._replace(resume=F(1.0))) == (1, 0, 1)
+    assert back(CP) == (1, 0, 0)  # without: the list's first, as on any site change
