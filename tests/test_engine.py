@@ -240,6 +240,10 @@ def test_each_outcome_from_a_purpose_built_scenario(outcome, kw, tmp_path):
             ("[compass]", "[controller]\nsheet_max_deg = [10.0, 50.0]\n\n[compass]"),
             "controller.sheet_max_deg",
         ),
+        (
+            ("[compass]", "[controller]\nresume_heading = [0.0, 1.0]\n\n[compass]"),
+            "controller.resume_heading",
+        ),
     ],
 )
 def test_bad_campaign_gives_one_line(edit, field, tmp_path, capsys):

@@ -144,6 +144,11 @@ BAD_CASES = {
         "controller.check_window_s",
         "must be > 0",
     ),
+    "switch neither on nor off": (
+        dict(edit=("[start]", "[controller]\nresume_heading = 0.5\n\n[start]")),
+        "controller.resume_heading",
+        "must be 0 (off) or 1 (on), got 0.5",
+    ),
     "unknown controller key": (
         dict(edit=("[start]", "[controller]\ngain = 2\n\n[start]")),
         "controller.gain",

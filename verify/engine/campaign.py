@@ -21,7 +21,13 @@ import numpy as np
 
 from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_psi
 from verify.errors import InputError
-from verify.missions.mission import CONTROLLER_KEYS, Mission, load_mission, nearest_site
+from verify.missions.mission import (
+    CONTROLLER_KEYS,
+    SWITCHES,
+    Mission,
+    load_mission,
+    nearest_site,
+)
 from verify.missions.tomlread import Table, load_toml
 
 HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
@@ -288,6 +294,8 @@ def load_campaign(
         if d is not None:
             if key == "sweep_n" and any(v != int(v) for v in d.values):
                 raise ctrl.error(key, "must be whole numbers")
+            if key in SWITCHES and (d.kind == "uniform" or set(d.values) - {0.0, 1.0}):
+                raise ctrl.error(key, "must be 0 (off), 1 (on) or {choice = [0, 1]}")
             dists[f"ctrl_{key}"] = d
     for t in (*tables.values(), ctrl):
         t.done()

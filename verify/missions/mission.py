@@ -70,6 +70,7 @@ CONTROLLER_KEYS = {
     "fast_memory_s": ("fast_memory", _same, dict(min=0.0, min_open=True)),
     "resume_heading": ("resume", _same, dict(min=0.0, max=1.0)),
 }
+SWITCHES = {"resume_heading"}  # keys that are 0 (off) or 1 (on)
 PRESETS = ("sailverify", "paper")
 KINDS = ("voronoi", "line_following")
 # The line follower's settings ([line_following]): key -> (parameter, conversion, bounds).
@@ -386,6 +387,8 @@ def _controller(t: Table) -> tuple[ControllerParams, str]:
             v = t.integer(key, min=2, max=1000)
         else:
             v = t.number(key, **bounds)
+        if key in SWITCHES and v not in (None, 0.0, 1.0):
+            raise t.error(key, f"must be 0 (off) or 1 (on), got {v:g}")
         if v is not None:
             values[param] = conv(v)
     t.done()
