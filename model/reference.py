@@ -218,7 +218,6 @@ def controller_step(c, r, table, cp, dt):
                 site = nearest
     site_changed = site != old_site
     c_heading_before = c["heading_idx"]
-    c_left_idx = c["left_idx"]
 
     # Course check of the heading held so far.
     switched = False
@@ -262,8 +261,9 @@ def controller_step(c, r, table, cp, dt):
     if site_changed:
         # back in the site it has just left: the heading it held there
         resumed = cp["resume"] > 0.0 and site == c["left_site"]
+        first = c["left_idx"] if resumed else 0
         c["left_site"], c["left_idx"] = old_site, c["heading_idx"]
-        c["heading_idx"] = c_left_idx if resumed else 0
+        c["heading_idx"] = first
     elif switched:
         c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
     restart = site_changed or switched
