@@ -45,7 +45,9 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
 
 * Site hysteresis (``site_margin``, 15 m): a new site is taken only when its reference
   point is that much nearer than the current one, so GPS noise along a cell edge does not
-  flip the site (and restart the sail search) at every fix.
+  flip the site (and restart the sail search) at every fix. A site of the table may have
+  its own margin (``Lookup.margins``): a beat tacks where it crosses a cell's edge, and a
+  wide margin in open water keeps its tacks far apart.
 * Stall check (``stall_speed``, 0.15 m/s, every ``stall_window``, 30 s): during the grace
   period, a boat on its heading (compass within ``sail_on_course``) that moved less than
   stall_speed * stall_window over a window has stalled on it (inside the no-go zone):
@@ -147,12 +149,19 @@ class Lookup(NamedTuple):
     # nearest there (`verify.missions.site_grid`), so that the site lookup compares a few.
     near: jnp.ndarray | None = None  # [ny, nx, K] int32, ascending, padded by repeats
     near_grid: jnp.ndarray | None = None  # [3]: x0, y0 (m) of square (0, 0), 1 / side (1/m)
+    # Optional (None: the controller's site_margin everywhere): each site's own hysteresis
+    # (m), how much nearer another reference point must be before a boat leaves it; NaN:
+    # the controller's site_margin there. A designed mission gives open water a wide one
+    # (a beat's tacks far apart) and the shore a narrow one (no heading held onto land).
+    margins: jnp.ndarray | None = None  # [S]
 
 
-def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None) -> Lookup:
+def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None, margins=None) -> Lookup:
     """The table from reference points (m), headings (rad) and counts; padding becomes 0.
     Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables. ``grid``:
-    a `verify.missions.site_grid.SiteGrid` of the same points, or None."""
+    a `verify.missions.site_grid.SiteGrid` of the same points, or None. ``margins``: [S]
+    (or [n, S]) per-site hysteresis (m, NaN: the controller's), or None."""
+
     h = np.asarray(headings, dtype=np.float64)
     pts = np.asarray(points, dtype=np.float64)
     if grid is not None and (pts.shape[-2:] != grid.points.shape or (pts != grid.points).any()):
@@ -168,6 +177,7 @@ def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None) -> Looku
         north=as_f(np.where(valid, np.sin(h), 0.0)),
         near=None if grid is None else jnp.asarray(grid.candidates, jnp.int32),
         near_grid=None if grid is None else as_f([grid.x0, grid.y0, 1.0 / grid.size]),
+        margins=None if margins is None else as_f(margins),
     )
 
 
@@ -340,6 +350,15 @@ def site_with_margin(x, y, lookup: Lookup, current, margin):
     d2 = lambda i: (points[i, 0] - x) ** 2 + (points[i, 1] - y) ** 2  # noqa: E731  as there
     closer = jnp.sqrt(d2(best)) + margin < jnp.sqrt(d2(jnp.maximum(current, 0)))
     return jnp.where((current < 0) | closer, best, current).astype(jnp.int32)
+
+
+def leaving_margin(lookup: Lookup, current, cp: ControllerParams):
+    """The hysteresis of leaving site ``current`` (m): the site's own margin where the
+    table has one, else the controller's ``site_margin``."""
+    if lookup.margins is None:
+        return cp.site_margin
+    own = lookup.margins[jnp.maximum(current, 0)]
+    return jnp.where(jnp.isnan(own), cp.site_margin, own)
 
 
 def sheet_command(cs: ControllerState, cp: ControllerParams):
@@ -527,7 +546,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     gx, gy = r.gps_x, r.gps_y
 
     # 1-2. Site lookup, with hysteresis.
-    site = jnp.where(fix, site_with_margin(gx, gy, lookup, cs.site, cp.site_margin), cs.site)
+    margin = leaving_margin(lookup, cs.site, cp)
+    site = jnp.where(fix, site_with_margin(gx, gy, lookup, cs.site, margin), cs.site)
     site_changed = site != cs.site
     at = jnp.maximum(site, 0)
     count = lookup.counts[at]

@@ -200,7 +200,7 @@ def controller_step(c, r, table, cp, dt):
     points, headings = table["points"], table["headings"]
 
     # Site: nearest reference point (first one on ties), kept unless the nearest is more
-    # than site_margin nearer than the current one.
+    # than the current site's margin (its own, or site_margin) nearer than the current one.
     old_site = c["site"]
     site = old_site
     if fix:
@@ -214,7 +214,9 @@ def controller_step(c, r, table, cp, dt):
         else:
             px, py = points[old_site]
             here = math.sqrt((px - gx) ** 2 + (py - gy) ** 2)
-            if math.sqrt(best) + cp["site_margin"] < here:
+            own = (table.get("margins") or [None] * len(points))[old_site]
+            margin = cp["site_margin"] if own is None or math.isnan(own) else own
+            if math.sqrt(best) + margin < here:
                 site = nearest
     site_changed = site != old_site
     c_heading_before = c["heading_idx"]

@@ -23,7 +23,11 @@ def random_lookup(rng, n_sites=6, max_headings=3) -> Lookup:
     """Random table; numpy arrays (float64), padding past each site's count."""
     counts = rng.integers(2, max_headings + 1, n_sites)
     headings = rng.uniform(-math.pi, math.pi, (n_sites, max_headings))
-    lk = make_lookup(rng.uniform(-1000.0, 1000.0, (n_sites, 2)), headings, counts, np.float64)
+    # half the sites with a margin of their own (NaN: the controller's site_margin)
+    own = rng.uniform(0.0, 300.0, n_sites)
+    margins = np.where(rng.uniform(size=n_sites) < 0.5, np.nan, own)
+    points = rng.uniform(-1000.0, 1000.0, (n_sites, 2))
+    lk = make_lookup(points, headings, counts, np.float64, margins=margins)
     return Lookup(*(None if a is None else np.asarray(a) for a in lk))
 
 
@@ -253,6 +257,7 @@ def table(lookup: Lookup):
             [float(h) for h in row[:c]]
             for row, c in zip(np.asarray(lookup.headings), np.asarray(lookup.counts), strict=True)
         ],
+        "margins": None if lookup.margins is None else [float(v) for v in lookup.margins],
     }
 
 

@@ -210,3 +210,25 @@ def test_a_boat_back_in_the_site_it_left_takes_the_heading_it_held_there():
 
     assert back(CP._replace(resume=F(1.0))) == (1, 0, 1)
     assert back(CP) == (1, 0, 0)  # without: the list's first, as on any site change
+
+
+def test_a_site_with_its_own_margin_is_held_that_far_past_its_edge():
+    """The edge between the two sites is x = 500 m; the controller's margin is 15 m. A
+    boat sailing east along y = 0 (a fix every 2 m) leaves site 0 at x = 508 m (16 m
+    nearer site 1), but with site 0's own margin of 300 m only at x = 652 m; a site
+    without one (NaN) keeps the controller's."""
+    cp = CP._replace(site_margin=F(15.0))
+    points, headings, counts = LOOKUP.points, LOOKUP.headings, LOOKUP.counts
+    east = [reading(float(x), 0.0) for x in range(400, 800, 2)]
+
+    def left_at(margins):
+        lk = make_lookup(points, headings, counts, F, margins=margins)
+        s, xs = controller_init(F(0.0), cp), []
+        for r in east:
+            s, o = tick(s, r, lk, cp, 1.0)
+            xs.append((float(r.gps_x), int(o.site)))
+        return next(x for x, site in xs if site == 1)
+
+    assert left_at(None) == 508.0
+    assert left_at([np.nan, 40.0]) == 508.0  # site 1's margin is not site 0's
+    assert left_at([300.0, np.nan]) == 652.0

@@ -68,6 +68,8 @@ SETTINGS = {
         fast_memory=300.0,
         resume=1.0,
     ),
+    # sites with a hysteresis of their own, the others the controller's (none at all)
+    "own margins": dict(site_margin=0.0),
 }
 
 
@@ -78,6 +80,10 @@ def brest(request):
     cm = compile_mission(load_mission(BREST))
     m = cm.mission
     m = dataclasses.replace(m, controller=m.controller._replace(**SETTINGS[request.param]))
+    if request.param == "own margins":
+        own = [None if i % 2 else 30.0 + 60.0 * i for i in range(len(m.sites))]
+        sites = tuple(dataclasses.replace(s, margin_m=v) for s, v in zip(m.sites, own, strict=True))
+        m = dataclasses.replace(m, sites=sites)
     return dataclasses.replace(cm, mission=m)
 
 
@@ -154,7 +160,9 @@ def _traces(brest, rng):
 
 
 def _jax_run(brest, gx, gy, gok, compass, cok):
-    lookup = make_lookup(brest.points, brest.headings, brest.counts, jnp.float32)
+    lookup = make_lookup(
+        brest.points, brest.headings, brest.counts, jnp.float32, margins=brest.margins
+    )
     cp = cast_floats(brest.mission.controller, jnp.float32)
     dt = jnp.float32(DT)
 

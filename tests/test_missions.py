@@ -73,6 +73,11 @@ BAD_CASES = {
         "sites[0].headings_deg",
         "at least 2 headings",
     ),
+    "negative site margin": (
+        dict(edit=("headings_deg = [70.0, 140.0]", "headings_deg = [70.0, 140.0]\nmargin_m = -5")),
+        "sites[0].margin_m",
+        "must be >= 0",
+    ),
     "duplicate points": (
         dict(edit=("point = [1650.0, 700.0]", "point = [300.0, 650.0]")),
         "sites[2].point",

@@ -26,7 +26,7 @@ FLOAT_TOL = {np.float64: 1e-9, np.float32: 1e-4}
 
 
 def _jax_lookup(lookup, dtype):
-    return make_lookup(lookup.points, lookup.headings, lookup.counts, dtype)
+    return make_lookup(lookup.points, lookup.headings, lookup.counts, dtype, margins=lookup.margins)
 
 
 def _flatten_jax(new, info, i):

@@ -14,7 +14,7 @@ def _batch(seed, dtype=np.float32):
     rng = np.random.default_rng(seed)
     lookup = random_lookup(rng)
     state, noise, params, dt = random_batch(rng, N, lookup, dtype)
-    lk = make_lookup(lookup.points, lookup.headings, lookup.counts, dtype)
+    lk = make_lookup(lookup.points, lookup.headings, lookup.counts, dtype, margins=lookup.margins)
     return state, noise, params._replace(lookup=lk), dt
 
 

@@ -122,6 +122,40 @@ def mission_check(mission_file: Path):
     return 0
 
 
+@mission.command("margins")
+@MISSION_ARG
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Mission file to write: MISSION with each site's margin_m set.",
+)
+@click.option(
+    "--cap",
+    type=click.FloatRange(min=0.0),
+    default=400.0,
+    show_default=True,
+    help="Widest margin to give (m).",
+)
+def mission_margins(mission_file: Path, out: Path, cap: float):
+    """Give every site its own margin: the widest (of 15, 40, 80, 150, 250, 400 m) with
+    which no heading of its list, sailed within 12 degrees from anywhere a boat holding
+    the site can be, comes near land or the area's edge outside its cell (a wide margin
+    spaces a beat's tacks in open water), and never narrower than the mission's own
+    site_margin_m. Writes a copy of MISSION with margin_m set."""
+    from verify.design import layout as L
+    from verify.design.mission_file import write_with_margins
+
+    cm = _compiled(mission_file)
+    lists = [s.headings_deg for s in cm.mission.sites]
+    floor = cm.mission.controller.site_margin  # never narrower than the one they replace
+    margins = L.site_margins(cm, cm.points, lists, L.clearance(cm), cap, floor)
+    write_with_margins(cm.mission, margins, out)
+    widths = ", ".join(f"{int((margins == v).sum())} at {v:g} m" for v in sorted(set(margins)))
+    click.echo(f"wrote {out}: {len(margins)} sites, {widths}")
+    return 0
+
+
 @mission.command("show")
 @MISSION_ARG
 @click.option(
@@ -146,13 +180,14 @@ def mission_show(mission_file: Path, out: Path):
         fig = mission_map(tmp)
     _write_figure(fig, out)
     table = out.with_name(f"{out.stem}-sites.csv")
-    rows = ["site,name,x_m,y_m,given_x,given_y,headings_deg"]
+    rows = ["site,name,x_m,y_m,given_x,given_y,headings_deg,margin_m"]
     for i, site in enumerate(cm.mission.sites):
         heads = " ".join(f"{h:g}" for h in site.headings_deg)
         name = site.name.replace('"', '""')
         rows.append(
             f'{i + 1},"{name}",{site.point[0]:.1f},{site.point[1]:.1f},'
-            f"{site.given[0]:.6f},{site.given[1]:.6f},{heads}"
+            f"{site.given[0]:.6f},{site.given[1]:.6f},{heads},"
+            + ("" if site.margin_m is None else f"{site.margin_m:g}")
         )
     with atomic_path(table) as tmp_path:
         tmp_path.write_text("\n".join(rows) + "\n")

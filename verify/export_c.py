@@ -167,8 +167,8 @@ static float site_d2(int32_t i, float x, float y)
     return dx * dx + dy * dy;
 }
 
-/* the nearest site, but the current one is kept unless the nearest is SV_SITE_MARGIN
- * metres nearer (no chatter along a cell edge) */
+/* the nearest site, but the current one is kept unless the nearest is the current
+ * site's margin (sv_margins) metres nearer (no chatter along a cell edge) */
 static int32_t site_with_margin(float x, float y, int32_t current)
 {
     int32_t best = 0;
@@ -183,7 +183,7 @@ static int32_t site_with_margin(float x, float y, int32_t current)
     if (current < 0) {
         return best;
     }
-    return sqrtf(best_d2) + SV_SITE_MARGIN < sqrtf(site_d2(current, x, y)) ? best : current;
+    return sqrtf(best_d2) + sv_margins[current] < sqrtf(site_d2(current, x, y)) ? best : current;
 }
 
 void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
@@ -394,7 +394,10 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
 
     from model.controller import make_lookup
 
-    lk = make_lookup(cm.points, cm.headings, cm.counts, jnp.float32)
+    lk = make_lookup(cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins)
+    # each site's hysteresis, the controller's site_margin where the site has none
+    own = np.full(len(cm.points), np.nan) if cm.margins is None else cm.margins
+    margins = np.where(np.isnan(own), cp.site_margin, own)
     pts, hd, ea, no = (np.asarray(a) for a in (lk.points, lk.headings, lk.east, lk.north))
     counts = np.asarray(lk.counts)
     # cos(check_tol) exactly as the JAX controller computes it in float32
@@ -422,7 +425,6 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_CHECK_GRACE {_f(cp.check_grace)}",
         f"#define SV_CHECK_WINDOW {_f(cp.check_window)}",
         f"#define SV_CHECK_COS_TOL {_f(cos_tol)}",
-        f"#define SV_SITE_MARGIN {_f(cp.site_margin)}",
         f"#define SV_UNPIN_AFTER {_f(cp.unpin_after)}",
         f"#define SV_STALL_WINDOW {_f(cp.stall_window)}",
         f"#define SV_STALL_SPEED {_f(cp.stall_speed)}",
@@ -444,6 +446,8 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"static const float sv_east[SV_N_SITES][SV_MAX_HEADINGS] = {{\n{rows(ea)}\n}};",
         f"static const float sv_north[SV_N_SITES][SV_MAX_HEADINGS] = {{\n{rows(no)}\n}};",
         "static const int32_t sv_counts[SV_N_SITES] = {" + ", ".join(map(str, counts)) + "};",
+        "/* hysteresis of leaving each site (m): another site must be this much nearer */",
+        "static const float sv_margins[SV_N_SITES] = {" + ", ".join(map(_f, margins)) + "};",
         "",
         "#endif",
         "",

@@ -68,7 +68,8 @@ class Judge:
         return len(self.cols["scenario_id"])
 
     def run(self, tables, scenarios, controller=None):
-        """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]),
+        """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]
+        [, margins [S] m or None]),
         ``scenarios`` the row of ``cols`` of each lane, ``controller`` an optional list
         of {param: value} per lane. Returns a dict of per-lane arrays (outcome names,
         end_time_s, ideal_time_s, time_in_site [lanes, S]). With an ``executor``, the
@@ -100,11 +101,15 @@ class Judge:
         width = max(t[0].shape[1] for t in tables)
         heads = np.zeros((lanes, len(self.cm.points), width))
         counts = np.zeros((lanes, len(self.cm.points)), np.int32)
+        margins = np.full((lanes, len(self.cm.points)), np.nan)  # NaN: the controller's
         for k in range(lanes):
-            h, c = tables[min(k, n - 1)]
+            h, c, *own = tables[min(k, n - 1)]
             heads[k, :, : h.shape[1]], counts[k] = h, c
+            if own and own[0] is not None:
+                margins[k] = own[0]
         points = np.broadcast_to(self.cm.points, (lanes, *self.cm.points.shape))
-        params = params._replace(lookup=make_lookup(points, heads, counts))
+        mg = margins if np.isfinite(margins).any() else None
+        params = params._replace(lookup=make_lookup(points, heads, counts, margins=mg))
         if controller is not None:
             cp, over = params.controller, {}
             for name in sorted({k for c in controller for k in c}):
@@ -115,7 +120,7 @@ class Judge:
                 over[name] = arr
             params = params._replace(controller=cp._replace(**over))
         ideal_s, horizon = horizons(self.campaign, self.cm, self.ideal, cols, lanes)
-        key = (lanes, len(self.cm.points), width)
+        key = (lanes, len(self.cm.points), width, mg is None)  # a table's shape compiled
         if key not in self._contexts:
             ctx = E.make_context(self.cm, self.campaign.dt_s, self.campaign.horizon_steps)
             self._contexts[key] = ctx

@@ -258,3 +258,117 @@ def _spread_lists(pool, h: int, length: int, min_gap_deg: float) -> np.ndarray:
     gap = HEADING_STEP_DEG * np.abs((idx[:, :, None] - idx[:, None, :] + h // 2) % h - h // 2)
     off_diag = ~np.eye(length, dtype=bool)
     return idx[np.all(np.where(off_diag, gap >= min_gap_deg, True), axis=(1, 2))]
+
+
+# the site hysteresis a designed site may get (m), narrowest first: the controller's
+# default keeps GPS noise along an edge from flipping the site; the widest lets a beat in
+# open water tack a kilometre apart
+MARGINS_M = (15.0, 40.0, 80.0, 150.0, 250.0, 400.0)
+SAMPLES = 256  # start points a margin is checked from, past the cell's edge
+
+
+def site_margins(cm, points, lists, clear: Field, cap: float = math.inf, floor=0.0) -> np.ndarray:
+    """[S] the widest margin of `MARGINS_M` (at most ``cap``, m) each site of ``points``
+    can be given with its heading list (compass deg, in ``lists``), see `Margins`; never
+    under ``floor`` (m: the controller's own margin, which these replace)."""
+    g = Margins(cm, points, clear)
+    return np.array(
+        [max(min(g.widest(i, lists[i]), capped(cap)), floor) for i in range(len(points))]
+    )
+
+
+def capped(cap: float) -> float:
+    """The widest of `MARGINS_M` not over ``cap`` (m; the narrowest if all are)."""
+    return max([v for v in MARGINS_M if v <= cap] or [MARGINS_M[0]])
+
+
+class Margins:
+    """How wide each site's hysteresis can be made without a boat holding it onto land.
+
+    A boat leaves site i only once another reference point is the margin nearer than
+    its own, so it holds i's headings that far past the cell's edge. A margin is
+    acceptable when no heading of the site's list, sailed within
+    +-``STEERING_ERROR_DEG`` from anywhere a boat can be while it holds the site, comes
+    within the hull margin plus a raster cell of land or of the area's edge outside the
+    cell itself before the boat leaves the site: the margin must not take a boat near
+    land that the cell keeps it off (inside the cell, the offline heading scores weigh
+    the danger of each heading)."""
+
+    def __init__(self, cm, points, clear: Field):
+        from scipy.spatial import cKDTree
+
+        self.cm, self.points, self.clear = cm, np.asarray(points, float), clear
+        self.xs, self.ys = clear.xy()
+        near, owner = cKDTree(self.points).query(
+            np.column_stack([self.xs.ravel(), self.ys.ravel()])
+        )
+        self.owner = owner.reshape(self.xs.shape)
+        self.near = Field(near.reshape(self.xs.shape), clear.x0, clear.y0, clear.res)
+        r = np.hypot(self.xs - self.points[self.owner, 0], self.ys - self.points[self.owner, 1])
+        self.cell_r = np.zeros(len(self.points))
+        np.maximum.at(self.cell_r, self.owner.ravel(), r.ravel())
+        self._cache: dict = {}
+
+    def widest(self, i: int, headings_deg) -> float:
+        """The widest acceptable margin of `MARGINS_M` for site i with these headings (m;
+        the narrowest when none is)."""
+        key = (int(i), tuple(float(h) for h in headings_deg))
+        if key not in self._cache:
+            self._cache[key] = self._widest(*key)
+        return self._cache[key]
+
+    def _widest(self, i: int, headings_deg) -> float:
+        m, clear, points = self.cm.mission, self.clear, self.points
+        edge = m.hull_margin_m + clear.res
+        errs = np.array([-1.0, 0.0, 1.0]) * STEERING_ERROR_DEG
+        th = bearing_to_math(np.asarray(headings_deg, float)[:, None] + errs).ravel()
+        cell = Field(self.owner, clear.x0, clear.y0, clear.res)
+        best = MARGINS_M[0]
+        for margin in MARGINS_M:
+            reach = self.cell_r[i] + margin + clear.res
+            box = (np.abs(self.xs - points[i, 0]) <= reach) & (
+                np.abs(self.ys - points[i, 1]) <= reach
+            )
+            bx, by = self.xs[box], self.ys[box]
+            held = self._held(i, bx, by, margin) & (clear.values[box] > edge)
+            # start points: the water past the cell's edge that the margin adds (thin:
+            # where the danger is), and fewer from the cell itself
+            inside = self.owner[box] == i
+            sx, sy = (
+                np.concatenate(v)
+                for v in zip(
+                    _spread(bx[held & ~inside], by[held & ~inside], SAMPLES),
+                    _spread(bx[held & inside], by[held & inside], SAMPLES // 4),
+                    strict=True,
+                )
+            )
+            step = max(0.5 * clear.res, 2.0 * reach / MAX_RAY_STEPS)
+            steps = np.arange(0.0, 2.0 * reach + step, step)
+            qx = sx[None, :, None] + np.cos(th)[:, None, None] * steps  # [rays, points, steps]
+            qy = sy[None, :, None] + np.sin(th)[:, None, None] * steps
+            free = np.hypot(qx - m.target[0], qy - m.target[1]) > m.target_radius_m
+            near_land = clear.at(qx, qy) <= edge
+            held_q = self._held(i, qx, qy, margin, clear.res)
+            wide = np.cumprod(held_q & free, axis=-1).astype(bool)
+            # land approached outside the cell itself: only the margin took the boat there
+            beyond = cell.at(qx, qy) != i
+            if np.any(wide & near_land & beyond):
+                break
+            best = margin
+        return best
+
+    def _held(self, i, x, y, margin, slack=0.0) -> np.ndarray:
+        """Whether a boat in site i at (x, y) (m) still holds it: no reference point is
+        more than ``margin`` nearer than its own. The nearest distance is read at the
+        nearest raster node; ``slack`` (m) widens the region by that error, off the
+        nodes (a wider region is the safer side)."""
+        own = np.hypot(x - self.points[i, 0], y - self.points[i, 1])
+        return own - self.near.at(x, y) < margin + slack
+
+
+def _spread(x, y, n: int):
+    """At most ``n`` of the points (x, y), spread evenly through their order."""
+    if len(x) > n:
+        pick = np.linspace(0, len(x) - 1, n).round().astype(int)
+        x, y = x[pick], y[pick]
+    return x, y

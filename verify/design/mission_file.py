@@ -26,6 +26,7 @@ class DesignedSite:
     point: tuple[float, float]  # local metric frame (m)
     headings_deg: list[float]  # compass bearings, in order
     why: str  # one line for the file
+    margin_m: float | None = None  # its own site hysteresis (m); None: the controller's
 
 
 def compiled(cm, sites: list[DesignedSite], controller=None):
@@ -34,7 +35,8 @@ def compiled(cm, sites: list[DesignedSite], controller=None):
     m = cm.mission
     proj = _projection(m)
     new_sites = tuple(
-        Site(s.name, tuple(s.point), tuple(s.headings_deg), _given(proj, s.point)) for s in sites
+        Site(s.name, tuple(s.point), tuple(s.headings_deg), _given(proj, s.point), s.margin_m)
+        for s in sites
     )
     mission = dataclasses.replace(
         m,
@@ -129,8 +131,10 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
             f"name = {_toml_value(s.name)}",
             f"point = [{given[0]:.{digits}f}, {given[1]:.{digits}f}]",
             f"headings_deg = {_toml_value([float(round(h, 1)) for h in s.headings_deg])}",
-            "",
         ]
+        if s.margin_m is not None:
+            lines.append(f"margin_m = {_toml_value(float(s.margin_m))}")
+        lines.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
     if land is not None:
         src, dst = (source.parent / land).resolve(), path.parent / Path(land).name
@@ -139,3 +143,38 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
                 shutil.copyfile(src, tmp)
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines))
+
+
+def write_with_margins(mission, margins, out: Path) -> None:
+    """Write ``mission``'s file to ``out`` (atomically) with each site's ``margin_m`` set
+    to ``margins`` (m, in the sites' order), everything else as written (comments too);
+    a land file is copied beside ``out`` (and named by its bare name) when ``out`` is in
+    another folder."""
+    import re
+
+    from verify.atomic import atomic_path
+
+    text = mission.path.read_text()
+    head, *blocks = text.split("[[sites]]")
+    if len(blocks) != len(margins):
+        raise ValueError("one margin per [[sites]] table")
+    heads = re.compile(r"(headings_deg\s*=\s*\[[^\]]*\][^\n]*\n?)")
+    own = re.compile(r"^[ \t]*margin_m\s*=.*\n?", re.MULTILINE)
+    done = []
+    for block, m in zip(blocks, margins, strict=True):
+        block = own.sub("", block)
+        line = f"margin_m = {float(m):g}\n"
+        block = heads.sub(lambda h, line=line: f"{h.group(1).rstrip()}\n{line}", block, 1)
+        done.append(block)
+    new = "[[sites]]".join([head, *done])
+    out = Path(out)
+    land = load_toml(mission.path).get("map", {}).get("land")
+    if land is not None and out.parent.resolve() != mission.path.parent.resolve():
+        src = (mission.path.parent / land).resolve()
+        new = re.sub(r'(?m)^(land\s*=\s*)"[^"]*"', rf'\g<1>"{Path(land).name}"', new, count=1)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(out.parent / Path(land).name) as tmp:
+            shutil.copyfile(src, tmp)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        tmp.write_text(new)

@@ -16,8 +16,10 @@ Each round (coordinate descent over the discrete choices):
    one is kept.
 
 Before the heading rounds, once, a few settings of the sail's trim range, the course
-check and the rudder are tried on every training scenario (``CONTROLLER_TRIES``: on the
-paper's model they change the failures more than any one site does). After them, a
+check, the rudder and the site margins (each site's own: the widest its headings allow,
+`verify.design.layout.Margins`, up to a cap) are tried on every training scenario
+(``CONTROLLER_TRIES``: on the paper's model they change the failures more than any one
+site does). After them, a
 site whose failures no alternative list removes is split: a new site goes where its
 boats failed, with its own candidate lists (``allow_split``). The search stops at its
 deadline (it starts no round that a round as long as the last would carry past it) or
@@ -42,6 +44,11 @@ CONTROLLER_TRIES = (
     {"sheet_min": math.radians(20.0)},
     {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
     {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
+    # every site its own margin (m), the widest its headings allow up to this: a beat
+    # tacks where it crosses a cell's edge (wide in open water: tacks far apart), and
+    # near the shore a narrow one keeps a boat from holding its heading onto land
+    {"margin_cap": 400.0},
+    {"margin_cap": 150.0},
     {"check_grace": 60.0},
     {"check_grace": 90.0},
     {"check_window": 20.0},
@@ -69,13 +76,34 @@ class Plan:
     why: list  # per site: why it is there (for the mission file)
     fixed: np.ndarray  # [S] bool: sites the search must leave alone (repair)
     controller: dict = field(default_factory=dict)  # ControllerParams overrides
+    # each site's own hysteresis: the widest its heading list allows (`layout.Margins`,
+    # of these points), at most this (m); None: the controller's site_margin everywhere
+    margin_cap: float | None = None
+    geometry: object = None  # `layout.Margins` of ``points`` (with a margin_cap)
 
-    def lists(self):
-        return [self.options[i][int(c)] for i, c in enumerate(self.choice)]
+    def lists(self, choice=None):
+        c = self.choice if choice is None else choice
+        return [self.options[i][int(k)] for i, k in enumerate(c)]
+
+    def margins(self, choice=None):
+        """[S] each site's own margin (m) with the lists of ``choice``, or None."""
+        if self.margin_cap is None:
+            return None
+        cap = L.capped(self.margin_cap)
+        # never narrower than the controller's margin they replace
+        floor = float(
+            self.controller.get("site_margin", self.geometry.cm.mission.controller.site_margin)
+        )
+        return np.array(
+            [
+                max(min(self.geometry.widest(i, h), cap), floor)
+                for i, h in enumerate(self.lists(choice))
+            ]
+        )
 
     def table(self, choice=None):
-        c = self.choice if choice is None else choice
-        return heading_table([self.options[i][int(k)] for i, k in enumerate(c)], 4)
+        """(headings [S, H] rad, counts [S], margins [S] m or None) for the engine."""
+        return (*heading_table(self.lists(choice), 4), self.margins(choice))
 
 
 class Sailor:
@@ -171,6 +199,7 @@ class Search:
     allow_split: bool = True
     max_sites: int = 200
     rounds: list = field(default_factory=list)
+    _geometry: object = None  # `layout.Margins` of the plan's points, once needed
     started: float = field(default_factory=time.monotonic)
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
 
@@ -319,25 +348,37 @@ class Search:
 
     def _controller_round(self, plan: Plan, cost, res):
         """Each setting of CONTROLLER_TRIES on top of the best so far (coordinate
-        descent), on every training scenario; kept when it lowers the total cost."""
+        descent), on every training scenario; kept when it lowers the total cost. A
+        ``margin_cap`` try gives every site its own margin, the widest its headings
+        allow (`layout.Margins`) up to the cap."""
         n = self.judge.n
-        best_cost, best = float(cost.sum()), dict(plan.controller)
+        best_cost, best = float(cost.sum()), plan
         for extra in CONTROLLER_TRIES:
             if not self.time_left():
                 break
-            setting = {**best, **extra}
-            out = self._timed(self.judge.run, [plan.table()] * n, np.arange(n), [setting] * n)
+            if best.margin_cap is not None and set(extra) == {"site_margin"}:
+                continue  # every site has a margin of its own
+            trial = plan_copy(best)
+            trial.controller = {**best.controller, **extra}
+            if "margin_cap" in extra:
+                del trial.controller["margin_cap"]
+                if self._geometry is None:
+                    self._geometry = L.Margins(self.sailor.cm, plan.points, self.sailor.clear)
+                trial.margin_cap, trial.geometry = extra["margin_cap"], self._geometry
+            setting = [trial.controller] * n
+            out = self._timed(self.judge.run, [trial.table()] * n, np.arange(n), setting)
             c = float(self.judge.lane_cost(out).sum())
             if c < best_cost - 1e-9:
-                best_cost, best = c, setting
-        if best == plan.controller:
+                best_cost, best = c, trial
+        if best is plan:
             self._say("controller", plan, cost, "kept the controller's settings")
             return plan, cost, res
-        trial = plan_copy(plan)
-        trial.controller = best
-        t_cost, t_res = self.evaluate(trial)
-        self._say("controller", trial, t_cost, f"set {_readable(best)}")
-        return trial, t_cost, t_res
+        t_cost, t_res = self.evaluate(best)
+        note = f"set {_readable(best.controller)}"
+        if best.margin_cap is not None:
+            note += f"; own site margins up to {best.margin_cap:g} m"
+        self._say("controller", best, t_cost, note)
+        return best, t_cost, t_res
 
     def _split(self, plan: Plan, cost, res):
         """A new site where the failures of the worst site whose alternatives are all
@@ -375,6 +416,8 @@ class Search:
             trial.choice[i] = 0
             trial.why = list(plan.why) + [f"split from site {i + 1}: its boats failed here"]
             trial.fixed = np.append(plan.fixed, False)
+            if trial.margin_cap is not None:  # the cells changed: so do their margins
+                trial.geometry = L.Margins(self.sailor.cm, points, self.sailor.clear)
             return trial
         return None
 
@@ -394,6 +437,8 @@ def plan_copy(p: Plan) -> Plan:
         list(p.why),
         p.fixed.copy(),
         dict(p.controller),
+        p.margin_cap,
+        p.geometry,
     )
 
 
@@ -412,7 +457,14 @@ def _sites(plan: Plan, names=None):
     from verify.design.mission_file import DesignedSite
 
     names = names or site_names(plan)
+    margins = plan.margins()
     return [
-        DesignedSite(names[i], tuple(plan.points[i]), plan.lists()[i], plan.why[i])
+        DesignedSite(
+            names[i],
+            tuple(plan.points[i]),
+            plan.lists()[i],
+            plan.why[i],
+            None if margins is None else float(margins[i]),
+        )
         for i in range(len(plan.points))
     ]

@@ -98,6 +98,7 @@ class Site:
     point: tuple[float, float]  # local metric (m)
     headings_deg: tuple[float, ...]  # compass bearings, in order
     given: tuple[float, float]  # as written in the file (x, y or lon, lat)
+    margin_m: float | None = None  # its own site hysteresis (m); None: the controller's
 
 
 @dataclass(frozen=True)
@@ -149,6 +150,14 @@ class CompiledMission:
     @property
     def names(self) -> list[str]:
         return [s.name for s in self.mission.sites]
+
+    @property
+    def margins(self) -> np.ndarray | None:
+        """[S] each site's own hysteresis (m; NaN: the controller's), None if none has one."""
+        own = [s.margin_m for s in self.mission.sites]
+        if all(v is None for v in own):
+            return None
+        return np.array([np.nan if v is None else v for v in own], dtype=np.float64)
 
 
 # --- loading and validation -------------------------------------------------------------
@@ -290,11 +299,12 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         headings = t.numbers("headings_deg", required=True)
         if len(headings) < 2:
             raise t.error("headings_deg", f"needs at least 2 headings, got {len(headings)}")
+        own_margin = t.number("margin_m", min=0.0)
         t.done()
         for other in sites:
             if math.dist(other.point, p) <= DUPLICATE_TOL_M:
                 raise t.error("point", f"same reference point as site {other.name!r}")
-        sites.append(Site(name_i, p, tuple(headings), tuple(given)))
+        sites.append(Site(name_i, p, tuple(headings), tuple(given), own_margin))
 
     boat_t = doc.table("boat")
     boat = BoatParams(

@@ -33,6 +33,8 @@ def summary_lines(cm: CompiledMission) -> list[str]:
     ]
     for i, (s, cell) in enumerate(zip(m.sites, cm.cells, strict=True)):
         hd = ", ".join(f"{h:g}" for h in s.headings_deg)
+        if s.margin_m is not None:
+            hd += f"  (margin {s.margin_m:g} m)"
         lines.append(
             f"  {i:>2}  {s.name:<22} {_fmt_point(m, s.given):<24} {cell.area / 1e6:9.3f}  {hd}"
         )
