@@ -161,7 +161,6 @@ def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None, margins=
     Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables. ``grid``:
     a `verify.missions.site_grid.SiteGrid` of the same points, or None. ``margins``: [S]
     (or [n, S]) per-site hysteresis (m, NaN: the controller's), or None."""
-
     h = np.asarray(headings, dtype=np.float64)
     pts = np.asarray(points, dtype=np.float64)
     if grid is not None and (pts.shape[-2:] != grid.points.shape or (pts != grid.points).any()):

@@ -122,14 +122,16 @@ def mission_check(mission_file: Path):
     return 0
 
 
+def _out_file(help_text: str):
+    """The --out option of a command that writes one file."""
+    return click.option(
+        "--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help=help_text
+    )
+
+
 @mission.command("margins")
 @MISSION_ARG
-@click.option(
-    "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="Mission file to write: MISSION with each site's margin_m set.",
-)
+@_out_file("Mission file to write: MISSION with each site's margin_m set.")
 @click.option(
     "--cap",
     type=click.FloatRange(min=0.0),
@@ -158,12 +160,7 @@ def mission_margins(mission_file: Path, out: Path, cap: float):
 
 @mission.command("show")
 @MISSION_ARG
-@click.option(
-    "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="Picture to write (.png, .svg or .pdf).",
-)
+@_out_file("Picture to write (.png, .svg or .pdf).")
 def mission_show(mission_file: Path, out: Path):
     """Draw the mission: shore, area, cells, reference points, numbered headings; and
     write the table of its sites beside the picture (OUT's name with -sites.csv)."""
