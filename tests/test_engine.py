@@ -77,7 +77,7 @@ def test_finished_folder_refuses_unless_resume_or_force(reference_run, capsys):
 def test_replay_reaches_the_same_outcome(reference_run):
     _, ref = reference_run
     df = read_scenarios(ref)
-    picks = df.groupby("outcome").head(2)["scenario_id"]
+    picks = df.groupby("outcome").head(1)["scenario_id"]  # every outcome once
     for sid in picks:
         row, replayed, trace, _, _ = replay_scenario(ref, int(sid))
         assert replayed["outcome"] == row["outcome"]

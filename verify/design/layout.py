@@ -158,11 +158,8 @@ def owners(points, field: Field) -> np.ndarray:
 def cell_samples(i: int, points, owner: np.ndarray, clear: Field, margin: float, n: int = 64):
     """Up to ``n`` water points (m) spread over cell i (its reference point first)."""
     jj, ii = np.nonzero((owner == i) & (clear.values > margin))
-    if len(ii) > n - 1:
-        pick = np.linspace(0, len(ii) - 1, n - 1).round().astype(int)
-        jj, ii = jj[pick], ii[pick]
-    xy = np.column_stack([clear.x0 + clear.res * ii, clear.y0 + clear.res * jj])
-    return np.vstack([points[i], xy])
+    x, y = _spread(clear.x0 + clear.res * ii, clear.y0 + clear.res * jj, n - 1)
+    return np.vstack([points[i], np.column_stack([x, y])])
 
 
 @dataclass(frozen=True)
@@ -272,9 +269,7 @@ def site_margins(cm, points, lists, clear: Field, cap: float = math.inf, floor=0
     can be given with its heading list (compass deg, in ``lists``), see `Margins`; never
     under ``floor`` (m: the controller's own margin, which these replace)."""
     g = Margins(cm, points, clear)
-    return np.array(
-        [max(min(g.widest(i, lists[i]), capped(cap)), floor) for i in range(len(points))]
-    )
+    return np.array([g.given(i, lists[i], cap, floor) for i in range(len(points))])
 
 
 def capped(cap: float) -> float:
@@ -316,6 +311,12 @@ class Margins:
         if key not in self._cache:
             self._cache[key] = self._widest(*key)
         return self._cache[key]
+
+    def given(self, i: int, headings_deg, cap: float = math.inf, floor: float = 0.0) -> float:
+        """The margin site i gets with these headings (m): `widest`, at most the widest of
+        `MARGINS_M` under ``cap``, never under ``floor`` (the controller's own margin,
+        which it replaces)."""
+        return max(min(self.widest(i, headings_deg), capped(cap)), floor)
 
     def _widest(self, i: int, headings_deg) -> float:
         m, clear, points = self.cm.mission, self.clear, self.points

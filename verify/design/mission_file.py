@@ -137,12 +137,21 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
         lines.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
     if land is not None:
-        src, dst = (source.parent / land).resolve(), path.parent / Path(land).name
-        if src != dst.resolve():
-            with atomic_path(dst) as tmp:
-                shutil.copyfile(src, tmp)
+        _copy_land(source.parent / land, path.parent)
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines))
+
+
+def _copy_land(land: Path, folder: Path) -> None:
+    """Copy the land file ``land`` into ``folder`` (atomically) by its bare name, unless it
+    is already there."""
+    from verify.atomic import atomic_path
+
+    src, dst = land.resolve(), folder / land.name
+    if src != dst.resolve():
+        folder.mkdir(parents=True, exist_ok=True)
+        with atomic_path(dst) as tmp:
+            shutil.copyfile(src, tmp)
 
 
 def write_with_margins(mission, margins, out: Path) -> None:
@@ -170,11 +179,8 @@ def write_with_margins(mission, margins, out: Path) -> None:
     out = Path(out)
     land = load_toml(mission.path).get("map", {}).get("land")
     if land is not None and out.parent.resolve() != mission.path.parent.resolve():
-        src = (mission.path.parent / land).resolve()
         new = re.sub(r'(?m)^(land\s*=\s*)"[^"]*"', rf'\g<1>"{Path(land).name}"', new, count=1)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(out.parent / Path(land).name) as tmp:
-            shutil.copyfile(src, tmp)
+        _copy_land(mission.path.parent / land, out.parent)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         tmp.write_text(new)

@@ -89,14 +89,12 @@ class Plan:
         """[S] each site's own margin (m) with the lists of ``choice``, or None."""
         if self.margin_cap is None:
             return None
-        cap = L.capped(self.margin_cap)
-        # never narrower than the controller's margin they replace
         floor = float(
             self.controller.get("site_margin", self.geometry.cm.mission.controller.site_margin)
         )
         return np.array(
             [
-                max(min(self.geometry.widest(i, h), cap), floor)
+                self.geometry.given(i, h, self.margin_cap, floor)
                 for i, h in enumerate(self.lists(choice))
             ]
         )
@@ -118,10 +116,19 @@ class Sailor:
         self.from_start = L.cost_to_go(cm, m.start)
         self.clear = L.clearance(cm)
         self.speed = L.polar_speed(m)
+        self._geometry = (None, None)  # (points' bytes, their `layout.Margins`)
         cp = m.controller
         self.no_go_deg = math.degrees(
             no_go_angle(1.0, m.boat, cp.rudder_max, cp.sheet_min, cp.sheet_max)
         )
+
+    def geometry(self, points) -> L.Margins:
+        """`layout.Margins` of ``points`` (the last one made is kept: building it takes a
+        while and every margin try of one plan needs the same)."""
+        key = np.asarray(points, float).tobytes()
+        if self._geometry[0] != key:
+            self._geometry = (key, L.Margins(self.cm, points, self.clear))
+        return self._geometry[1]
 
     def route_length(self) -> float:
         """Shore-weighted water distance from the start to the target (m; inf: none)."""
@@ -199,7 +206,6 @@ class Search:
     allow_split: bool = True
     max_sites: int = 200
     rounds: list = field(default_factory=list)
-    _geometry: object = None  # `layout.Margins` of the plan's points, once needed
     started: float = field(default_factory=time.monotonic)
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
 
@@ -362,9 +368,8 @@ class Search:
             trial.controller = {**best.controller, **extra}
             if "margin_cap" in extra:
                 del trial.controller["margin_cap"]
-                if self._geometry is None:
-                    self._geometry = L.Margins(self.sailor.cm, plan.points, self.sailor.clear)
-                trial.margin_cap, trial.geometry = extra["margin_cap"], self._geometry
+                trial.margin_cap = extra["margin_cap"]
+                trial.geometry = self.sailor.geometry(plan.points)
             setting = [trial.controller] * n
             out = self._timed(self.judge.run, [trial.table()] * n, np.arange(n), setting)
             c = float(self.judge.lane_cost(out).sum())
@@ -417,7 +422,7 @@ class Search:
             trial.why = list(plan.why) + [f"split from site {i + 1}: its boats failed here"]
             trial.fixed = np.append(plan.fixed, False)
             if trial.margin_cap is not None:  # the cells changed: so do their margins
-                trial.geometry = L.Margins(self.sailor.cm, points, self.sailor.clear)
+                trial.geometry = self.sailor.geometry(points)
             return trial
         return None
 
