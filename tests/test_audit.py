@@ -5,6 +5,7 @@ import math
 from pathlib import Path
 
 import pytest
+import shapely
 from campaign_files import write_mission
 from clirun import run_cli
 
@@ -192,3 +193,51 @@ def test_bad_mission_is_exit_2(tmp_path, capsys):
     (tmp_path / "m.toml").write_text("")
     code, _, err = run_cli(["audit", tmp_path / "m.toml", "--no-sweep"], capsys)
     assert code == 2 and "is empty" in err
+
+
+def test_the_region_a_site_holds_is_its_cell_widened_by_its_margin():
+    # against a direct count: a boat holds site i where no point is the margin nearer
+    import numpy as np
+    from shapely import contains_xy
+    from shapely.geometry import box
+
+    from verify.missions.mission import held_region, voronoi_cells
+
+    pts = np.random.default_rng(3).uniform(0.0, 1000.0, (25, 2))
+    area = box(0.0, 0.0, 1000.0, 1000.0)
+    x, y = np.meshgrid(np.linspace(1, 999, 300), np.linspace(1, 999, 300))
+    d = np.hypot(x[..., None] - pts[:, 0], y[..., None] - pts[:, 1])  # [ny, nx, S]
+    for i in (0, 7, 19):
+        cell = voronoi_cells(pts, area)[i]
+        assert held_region(pts, i, 0.0, area).symmetric_difference(cell).area < 1e-3 * cell.area
+        for margin in (30.0, 150.0):
+            region = held_region(pts, i, margin, area)
+            held = d[..., i] - np.delete(d, i, axis=2).min(axis=2) < margin
+            inside = contains_xy(region, x, y)
+            # the polygon's chords cut its curved edges by well under a metre
+            near_edge = (
+                region.boundary.distance(
+                    shapely.points(np.column_stack([x.ravel(), y.ravel()]))
+                ).reshape(x.shape)
+                < 1.0
+            )
+            assert np.array_equal(held[~near_edge], inside[~near_edge])
+            assert held.sum() > (d[..., i] == d.min(axis=2)).sum()  # wider than the cell
+
+
+@pytest.mark.parametrize("margin, lands", [(300.0, False), (600.0, True)])
+def test_a_wide_margin_that_holds_a_heading_onto_the_shore_fails_obstacles(
+    tmp_path, capsys, margin, lands
+):
+    # "north" steers 0 (toward the shore at y = 2600); its cell ends at y = 2150, where
+    # "flank" takes over, but a boat keeps "north" until flank's point is the margin
+    # nearer: with 300 m at y = 2300, with 600 m never (north of flank the difference
+    # stays 500 m), so the boat sails onto the shore
+    sites = [*SOUND[:3], ("north", (1500, 1900), (0, 270)), ("flank", (1500, 2400), (90, 270))]
+    path = mission(tmp_path, sites)
+    text = path.read_text().replace(
+        "headings_deg = [0.0, 270.0]", f"headings_deg = [0.0, 270.0]\nmargin_m = {margin}"
+    )
+    path.write_text(text)
+    code, out, result, failing = _audit(path, tmp_path, capsys)
+    assert ("north" in failing["obstacles"]) == lands, out

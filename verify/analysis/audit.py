@@ -8,7 +8,8 @@ Checks (each per site, with the paper's remarks):
 * sailability (remark 3.1): with the boat's no-go half-angle from its polar, the wind
   directions for which none of the site's headings can be sailed;
 * obstacles (remark 3.4): a heading that, followed from the reference point, comes within
-  the hull margin of land before it leaves the site's cell;
+  the hull margin of land before the boat leaves the site (its cell, widened by the site
+  hysteresis: a boat keeps a site until another reference point is the margin nearer);
 * progress (remark 3.3): each heading, followed from the reference point, leads into
   another cell, onto land, or out of the area. For each wind on a grid the controller
   takes the first sailable heading, which gives each cell a successor; a cell from which
@@ -82,18 +83,34 @@ def _shore(cm):
     return None if m.land.is_empty else m.land.buffer(m.hull_margin_m)
 
 
-def follow(cm, i: int, bearing: float, shore, origin=None):
-    """Where heading ``bearing`` leads from site i's reference point (or from ``origin``,
-    a point of its cell): (successor, exit distance, land distance). ``shore`` is
-    `_shore(cm)`, computed once by the caller.
+def held_regions(cm) -> list:
+    """Per site, where a boat keeps it (`verify.missions.mission.held_region`): its
+    Voronoi cell widened by its own margin (``margin_m``), or by the controller's
+    ``site_margin`` where it has none. A boat holds the site's heading that far past the
+    cell's edge, so that is where its headings must keep clear of land."""
+    from verify.missions.mission import held_region
 
-    successor is a site index, LAND (land within the hull margin before the cell's edge)
-    or OUT (the cell's edge is the area's edge)."""
+    m = cm.mission
+    out = []
+    for i, s in enumerate(m.sites):
+        margin = m.controller.site_margin if s.margin_m is None else s.margin_m
+        out.append(cm.cells[i] if margin <= 0.0 else held_region(cm.points, i, margin, m.area))
+    return out
+
+
+def follow(cm, i: int, bearing: float, shore, origin=None, region=None):
+    """Where heading ``bearing`` leads from site i's reference point (or from ``origin``,
+    a point of its cell) while the boat holds the site: (successor, exit distance, land
+    distance). ``shore`` is `_shore(cm)`, computed once by the caller; ``region`` where
+    the boat holds the site (`held_regions`; default: its Voronoi cell).
+
+    successor is a site index, LAND (land within the hull margin before the boat leaves
+    the site) or OUT (it leaves the site at the area's edge)."""
     m = cm.mission
     p = cm.points[i] if origin is None else np.asarray(origin, float)
     minx, miny, maxx, maxy = m.area.bounds
     ray = _ray(tuple(p), bearing, 2.0 * math.hypot(maxx - minx, maxy - miny))
-    inside = ray.intersection(cm.cells[i])
+    inside = ray.intersection(cm.cells[i] if region is None else region)
     parts = [g for g in getattr(inside, "geoms", [inside]) if g.length > 0]
     exit_d = min(
         (
@@ -145,6 +162,10 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
     the cell: a boat that comes in at an edge and steers the cell's first sailable
     heading, within ``STEERING_ERROR_DEG``, must not reach land before it leaves the cell
     (leaving the area is left to the sweep: near the target's cell it is a near miss).
+    From the reference point a heading is followed until the boat leaves the site (the
+    cell widened by the site's margin, `held_regions`); from an entry point, to the
+    cell's edge (a boat that enters there was itself held by the margin of the cell it
+    came from: the edge stands for both).
     """
     m = cm.mission
     shore = _shore(cm)
@@ -153,7 +174,11 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
     grid = np.arange(0.0, 360.0, wind_step_deg)
     target_cell = int(nearest_site(cm.points, *m.target))
     start_cell = int(nearest_site(cm.points, *m.start))
-    leads = [[follow(cm, i, h, shore) for h in s.headings_deg] for i, s in enumerate(m.sites)]
+    held = held_regions(cm)
+    leads = [
+        [follow(cm, i, h, shore, region=held[i]) for h in s.headings_deg]
+        for i, s in enumerate(m.sites)
+    ]
     # from the entry points: for each site and heading, the entry points whose ray ends on
     # land or at the area's edge inside the cell
     edge_fail = []

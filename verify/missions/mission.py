@@ -437,6 +437,35 @@ def voronoi_cells(points: np.ndarray, area: Polygon) -> list:
     return cells
 
 
+def held_region(points: np.ndarray, i: int, margin: float, area: Polygon, rays: int = 720):
+    """Where a boat that holds site i keeps it (clipped to the area): no other reference
+    point is ``margin`` metres nearer than point i (the controller's site hysteresis).
+    With margin 0, the Voronoi cell; wider, it reaches past the cell's edges.
+
+    Along a ray from point i the difference d_i - d_j never decreases, so the region is
+    star-shaped about point i: on the ray of direction u it ends where d_i - d_j = margin
+    for the first j, at r = (|v|^2 - margin^2) / (2 (u.v - margin)) with v = p_j - p_i
+    (only where u.v > margin; elsewhere j never takes over). A polygon through ``rays``
+    such points."""
+    p = np.asarray(points, float)
+    minx, miny, maxx, maxy = area.bounds
+    far = 2.0 * math.hypot(maxx - minx, maxy - miny)
+    a = np.linspace(0.0, 2.0 * math.pi, rays, endpoint=False)
+    u = np.column_stack([np.cos(a), np.sin(a)])
+    v = np.delete(p, i, axis=0) - p[i]  # [S-1, 2]
+    uv = u @ v.T  # [rays, S-1]
+    vv = np.sum(v * v, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(
+            (uv > margin) & (vv > margin * margin),
+            (vv - margin * margin) / (2.0 * (uv - margin)),
+            far,
+        )
+    r = np.minimum(r.min(axis=1, initial=far), far)
+    ring = p[i] + u * r[:, None]
+    return Polygon(ring).intersection(area)
+
+
 def compile_mission(m: Mission) -> CompiledMission:
     """Arrays for the engine: headings in radians, cells, clearance rasters. Timed."""
     t0 = time.perf_counter()
