@@ -183,6 +183,50 @@ def test_a_cell_hemmed_in_by_land_still_gets_heading_lists():
     assert np.all(np.diff(w) <= 0)
 
 
+def test_the_candidate_lists_of_a_site_steer_differently():
+    """The search tries a site's other lists on the engine: lists that differ by a heading
+    step here and there steer alike in nearly every wind and would waste its runs."""
+    import numpy as np
+
+    from verify.design.layout import (
+        DISTINCT_DEG,
+        DISTINCT_WINDS,
+        HEADING_STEP_DEG,
+        HeadingScores,
+        best_lists,
+        list_worth,
+    )
+
+    h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    winds = np.arange(0.0, 360.0, 5.0)
+    off = np.abs((h[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)
+    worth = np.cos(np.radians(h - 90.0))[:, None] + 0.0 * winds  # open water, target east
+    hs = HeadingScores(h, np.ones_like(h), np.zeros_like(h), off > 30.0, worth)
+    lists, w = best_lists(hs, n=6)
+
+    def steered(lst):  # the first sailable heading in each wind, by hand
+        return [
+            next((b for b in lst if abs((b - wd + 180) % 360 - 180) > 30.0), None) for wd in winds
+        ]
+
+    def unlike(a, b):
+        return sum(
+            (x is None) != (y is None)
+            or (x is not None and y is not None and abs((x - y + 180) % 360 - 180) >= DISTINCT_DEG)
+            for x, y in zip(a, b, strict=True)
+        )
+
+    runs = [steered(lst) for lst in lists]
+    assert len(lists) == 6
+    for k in range(1, 6):
+        assert all(unlike(runs[k], runs[j]) >= DISTINCT_WINDS for j in range(k))
+    # the first is still the best list there is
+    every = np.array(np.meshgrid(*[np.arange(len(h))] * 3, indexing="ij")).reshape(3, -1).T
+    gap = np.abs((every[:, :, None] - every[:, None, :] + 18) % 36 - 18) * HEADING_STEP_DEG
+    apart = every[np.all(np.where(~np.eye(3, dtype=bool), gap >= 30.0, True), axis=(1, 2))]
+    assert w[0] == pytest.approx(list_worth(hs, apart).max())
+
+
 def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline():
     import time
 

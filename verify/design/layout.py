@@ -20,7 +20,8 @@ Everything here is geometry on the mission's clearance raster, no engine:
   polar's speed at that angle off the wind, nothing inside the no-go zone and a margin).
   An ordered list is worth, for each wind, what its first sailable heading is worth (the
   controller takes the headings in order until one holds its course): the best lists
-  of three are the site's candidates, from which the engine then chooses.
+  of three that steer differently are the site's candidates, from which the engine then
+  chooses.
 """
 
 from __future__ import annotations
@@ -232,11 +233,16 @@ def list_worth(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
 
 def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: float = 30.0):
     """The ``n`` best ordered lists of ``length`` candidate headings, at least
-    ``min_gap_deg`` apart: ([n, length] compass bearings, [n] worths), best first.
+    ``min_gap_deg`` apart, that steer differently: ([n, length] compass bearings, [n]
+    worths), best first.
 
     Lists are drawn from the headings that are some use (safe from at least half of the
     cell, or the safest there are); where too few of them are far enough apart (a cell
-    hemmed in by land), from all headings, the worth weighing their danger."""
+    hemmed in by land), from all headings, the worth weighing their danger. Each list
+    kept steers a heading at least `DISTINCT_DEG` away from every better list's for at
+    least `DISTINCT_WINDS` winds of the grid (or sails where it cannot): lists that
+    differ by a heading step here and there behave alike, and a search among them would
+    not find the other tack that a cell's neighbours need."""
     useful = np.nonzero((hs.safe >= 0.5) | (hs.safe == hs.safe.max()))[0]
     idx = _spread_lists(useful, len(hs.headings_deg), length, min_gap_deg)
     if len(idx) == 0:
@@ -244,8 +250,42 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
             np.arange(len(hs.headings_deg)), len(hs.headings_deg), length, min_gap_deg
         )
     w = list_worth(hs, idx)
-    top = np.argsort(-w, kind="stable")[:n]
+    order = np.argsort(-w, kind="stable")
+    idx, w = idx[order], w[order]
+    steer = _steered(hs, idx)  # [T, W] compass deg, NaN: none sailable
+    top, apart = [], np.full(len(idx), np.inf)
+    while len(top) < n:
+        free = np.nonzero(apart >= DISTINCT_WINDS)[0]
+        if len(free) == 0:
+            break
+        k = int(free[0])  # the best list not like any kept
+        top.append(k)
+        apart = np.minimum(apart, _unlike(steer, steer[k]))
     return hs.headings_deg[idx[top]], w[top]
+
+
+# two lists steer alike unless, for this many winds of the grid, their headings are this
+# far apart (or one list has a sailable heading and the other none)
+DISTINCT_WINDS = 6
+DISTINCT_DEG = 25.0
+
+
+def _steered(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
+    """[T, W] the heading (compass deg) each list steers in each wind of the grid: its
+    first sailable one; NaN where none is."""
+    ok = hs.sailable[lists]  # [T, L, W]
+    first = np.argmax(ok, axis=1)
+    heads = hs.headings_deg[np.take_along_axis(lists, first, axis=1)]
+    return np.where(ok.any(axis=1), heads, np.nan)
+
+
+def _unlike(steer: np.ndarray, one: np.ndarray) -> np.ndarray:
+    """[T] for how many winds each row of ``steer`` steers unlike ``one`` ([W])."""
+    d = np.abs((steer - one + 180.0) % 360.0 - 180.0)
+    differ = np.where(
+        np.isnan(steer) | np.isnan(one), np.isnan(steer) != np.isnan(one), d >= DISTINCT_DEG
+    )
+    return differ.sum(axis=1)
 
 
 def _spread_lists(pool, h: int, length: int, min_gap_deg: float) -> np.ndarray:
