@@ -253,7 +253,8 @@ def audit_command(mission_file, out, wind_step, no_sweep, campaign_file):
         for a in s["aground"]:
             click.echo(
                 f"      heading {a['heading_deg']:g} reaches land at {a['land_at_m']:.0f} m,"
-                f" inside its cell (edge at {a['cell_exit_at_m']:.0f} m)"
+                f" before the boat leaves the site (at {a['cell_exit_at_m']:.0f} m: its cell"
+                " widened by its margin)"
             )
         for f in s["progress_failures"][:4]:
             winds = ", ".join(f"{a:g}-{b:g}" for a, b in f["winds_deg"])
