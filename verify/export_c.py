@@ -395,9 +395,7 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
     from model.controller import make_lookup
 
     lk = make_lookup(cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins)
-    # each site's hysteresis, the controller's site_margin where the site has none
-    own = np.full(len(cm.points), np.nan) if cm.margins is None else cm.margins
-    margins = np.where(np.isnan(own), cp.site_margin, own)
+    margins = cm.leaving_margins(cp)
     pts, hd, ea, no = (np.asarray(a) for a in (lk.points, lk.headings, lk.east, lk.north))
     counts = np.asarray(lk.counts)
     # cos(check_tol) exactly as the JAX controller computes it in float32

@@ -90,12 +90,11 @@ def held_regions(cm) -> list:
     cell's edge, so that is where its headings must keep clear of land."""
     from verify.missions.mission import held_region
 
-    m = cm.mission
-    out = []
-    for i, s in enumerate(m.sites):
-        margin = m.controller.site_margin if s.margin_m is None else s.margin_m
-        out.append(cm.cells[i] if margin <= 0.0 else held_region(cm.points, i, margin, m.area))
-    return out
+    area = cm.mission.area
+    return [
+        cm.cells[i] if margin <= 0.0 else held_region(cm.points, i, margin, area)
+        for i, margin in enumerate(cm.leaving_margins())
+    ]
 
 
 def follow(cm, i: int, bearing: float, shore, origin=None, region=None):

@@ -159,6 +159,17 @@ class CompiledMission:
             return None
         return np.array([np.nan if v is None else v for v in own], dtype=np.float64)
 
+    def leaving_margins(self, cp=None) -> np.ndarray:
+        """[S] the hysteresis of leaving each site (m): its own margin, else the
+        ``site_margin`` of ``cp`` (ControllerParams; default: the mission's controller)."""
+        cp = self.mission.controller if cp is None else cp
+        own = self.margins
+        return (
+            np.full(len(self.points), float(cp.site_margin))
+            if own is None
+            else np.where(np.isnan(own), cp.site_margin, own)
+        )
+
 
 # --- loading and validation -------------------------------------------------------------
 
