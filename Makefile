@@ -23,8 +23,11 @@ demo: $(STAMP)
 	$(VENV)/bin/sailverify run campaigns/brest_gulf/campaign.toml --out $(OUT)/brest_gulf/campaign --force
 	$(VENV)/bin/sailverify report $(OUT)/brest_gulf/campaign
 
+# The suite's processes (both workers, the CLI and server subprocesses, Ray's workers)
+# share one persistent XLA cache: the same mission shapes compile once per suite.
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
+	JAX_COMPILATION_CACHE_DIR=$${JAX_COMPILATION_CACHE_DIR:-$(CURDIR)/.cache/jax} \
+		$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
 
 # The project judged by its own tool: the shipped designed missions audited (printed, not
 # gating: see the README for what the audit still finds), and a small fixed-seed campaign
@@ -46,4 +49,4 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(OUT) .pytest_cache .cache

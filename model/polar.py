@@ -21,6 +21,7 @@ and the sheet and rudder do not depend on it. Computed in float64.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -94,10 +95,17 @@ def steady_state(
     """Fastest steady state at true wind angle ``twa`` (rad) in wind of speed ``a`` (m/s).
 
     The sheet is found on a 10x coarser grid first, then on ``sheet_step`` around it.
+    Remembered per arguments: every engine, evaluator and audit of a process asks for
+    the same polar, and a point costs a few hundred grid evaluations.
     """
-    twa, a = float(twa), float(a)
+    p = BoatParams(*(float(v) for v in p))
+    floats = (rudder_max, sheet_min, sheet_max, sheet_step, rudder_step)
+    return _steady_state(float(twa), float(a), p, *(float(v) for v in floats))
+
+
+@functools.lru_cache(maxsize=8192)
+def _steady_state(twa, a, p, rudder_max, sheet_min, sheet_max, sheet_step, rudder_step):
     with jax.enable_x64(True):
-        p = BoatParams(*(float(v) for v in p))
         u1 = np.linspace(-rudder_max, rudder_max, 2 * round(rudder_max / rudder_step) + 1)
         coarse = np.append(np.arange(sheet_min, sheet_max, 10 * sheet_step), sheet_max)
         best = _fastest(twa, a, p, u1, coarse)

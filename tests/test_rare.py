@@ -2,6 +2,7 @@
 the importance-sampling estimate agrees with a plain campaign of the same mission."""
 
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -9,6 +10,7 @@ import pytest
 from campaign_files import one_heading_wrong, tiny_campaign
 from clirun import run_cli
 
+from verify.cli import main
 from verify.engine.campaign import load_campaign, sample_columns
 from verify.rare.space import ProductBeta, Space
 
@@ -60,19 +62,34 @@ def test_falsify_refuses_bad_options(tmp_path, capsys, args):
     assert code == 2 and err.count("\n") == 1 and not (tmp_path / "f").exists()
 
 
+@pytest.fixture(scope="module")
+def plain_run(tmp_path_factory):
+    """The designed tiny bay with one heading wrong enough to collide in a few runs in a
+    hundred, and a plain campaign of 2048 scenarios of it (run once for both methods)."""
+    root = tmp_path_factory.mktemp("rare")
+    campaign = one_heading_wrong(root / "m")
+    plain = root / "plain"
+    args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in [*args, "--quiet"]])
+    assert e.value.code == 0
+    return campaign, plain
+
+
+@pytest.mark.xdist_group("rare-plain")  # both on one worker, so the plain run is shared
 @pytest.mark.parametrize(
     "method, budget, title",
     [("is", 1024, "Importance-sampling estimate"), ("splitting", 256, "Splitting estimate")],
 )
-def test_the_estimate_agrees_with_a_plain_campaign(tmp_path, capsys, method, budget, title):
-    """The designed tiny bay with one heading wrong enough to collide in a few runs in a
-    hundred: the estimate (importance sampling from 1024 scenarios; splitting from 256
-    first runs) and its interval against a plain campaign of 2048 scenarios of the same
-    mission (measured: plain 7.6 % [6.5, 8.9], importance sampling 7.2 % [6.0, 8.4])."""
-    campaign = one_heading_wrong(tmp_path / "m")
+def test_the_estimate_agrees_with_a_plain_campaign(
+    plain_run, tmp_path, capsys, method, budget, title
+):
+    """The estimate (importance sampling from 1024 scenarios; splitting from 256 first
+    runs) and its interval against the plain campaign of the same mission (measured:
+    plain 7.6 % [6.5, 8.9], importance sampling 7.2 % [6.0, 8.4])."""
+    campaign, shared = plain_run
     plain = tmp_path / "plain"
-    args = ["run", campaign, "--out", plain, "--scenarios", "2048", "--chunk-size", "1024"]
-    assert run_cli([*args, "--quiet"], capsys)[0] == 0
+    shutil.copytree(shared, plain)  # the estimate writes into the folder
     code, out, err = run_cli(
         ["estimate", campaign, "--out", plain, "--method", method, "--budget", str(budget)]
         + ["--property", "collision"],

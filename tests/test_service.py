@@ -35,6 +35,9 @@ from verify.service.client import StatusLoad  # noqa: E402
 pytestmark = pytest.mark.xdist_group("service")  # one server per run (make test's loadgroup)
 
 TOKEN = "test-token-0123456789abcdef"
+# generous: on a loaded 2-core CI machine a job's validation (a mission compiled) can take
+# many seconds; what the tests judge is the answer, and the load test its own latencies
+HTTP = httpx.Client(timeout=120.0)
 # 64 scenarios in 8 chunks, westerly winds and a fair horizon (so that the gate can judge)
 SMALL = [
     ("scenarios = 200", "scenarios = 64"),
@@ -69,16 +72,16 @@ class Server:
         cmd += ["--token-file", str(token_file), *self.flags]
         self.log = open(self.data.parent / f"server-{self.port}.log", "ab")  # noqa: SIM115
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT)
-        for _ in range(300):
+        for _ in range(1200):
             try:
-                if httpx.get(self.url + "/", timeout=2).status_code == 200:
+                if HTTP.get(self.url + "/", timeout=2).status_code == 200:
                     return self
             except httpx.HTTPError:
                 pass
             assert self.proc.poll() is None, Path(self.log.name).read_text()
             time.sleep(0.1)
         self.stop(signal.SIGKILL)  # leave no server behind a failed start
-        raise AssertionError("the server did not answer within 30 s")
+        raise AssertionError("the server did not answer within 120 s")
 
     def stop(self, sig=signal.SIGTERM):
         if self.proc is not None and self.proc.poll() is None:
@@ -99,7 +102,7 @@ def _upload(folder: Path, land="island.geojson", mission="mission.toml"):
 
 
 def _submit(server, folder, **form):
-    r = httpx.post(server.url + "/api/jobs", files=_upload(folder), data=form, headers=AUTH)
+    r = HTTP.post(server.url + "/api/jobs", files=_upload(folder), data=form, headers=AUTH)
     assert r.status_code == 201, r.text
     body = r.json()
     assert body["status"] == "queued" and len(body["id"]) >= 16
@@ -109,7 +112,7 @@ def _submit(server, folder, **form):
 def _wait(server, job_id, until=("finished", "failed", "cancelled"), timeout=300, check=None):
     t0 = time.time()
     while time.time() - t0 < timeout:
-        job = httpx.get(f"{server.url}/api/jobs/{job_id}").json()
+        job = HTTP.get(f"{server.url}/api/jobs/{job_id}").json()
         if job["status"] in until or (check is not None and check(job)):
             return job
         time.sleep(0.2)
@@ -117,7 +120,7 @@ def _wait(server, job_id, until=("finished", "failed", "cancelled"), timeout=300
 
 
 def _table(server, job_id) -> pd.DataFrame:
-    r = httpx.get(f"{server.url}/api/jobs/{job_id}/scenarios.parquet")
+    r = HTTP.get(f"{server.url}/api/jobs/{job_id}/scenarios.parquet")
     assert r.status_code == 200
     return pd.read_parquet(io.BytesIO(r.content))
 
@@ -179,15 +182,15 @@ def test_submit_poll_report_parquet_under_load(server, inputs, reference, tmp_pa
     cli = read_scenarios(tmp_path / "cli")
     pd.testing.assert_frame_equal(reference["table"], cli, check_dtype=True)
     # the report and its figures
-    r = httpx.get(f"{server.url}/api/jobs/{reference['id']}/report/")
+    r = HTTP.get(f"{server.url}/api/jobs/{reference['id']}/report/")
     assert r.status_code == 200 and "<html" in r.text.lower() and 'src="coverage.png"' in r.text
-    png = httpx.get(f"{server.url}/api/jobs/{reference['id']}/report/coverage.png")
+    png = HTTP.get(f"{server.url}/api/jobs/{reference['id']}/report/coverage.png")
     assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
-    summary = httpx.get(f"{server.url}/api/jobs/{reference['id']}/summary.json").json()
+    summary = HTTP.get(f"{server.url}/api/jobs/{reference['id']}/summary.json").json()
     assert summary["outcomes"] == job["summary"]["outcomes"]
-    listed = httpx.get(server.url + "/api/jobs", params={"mission": "Tiny bay"}).json()["jobs"]
+    listed = HTTP.get(server.url + "/api/jobs", params={"mission": "Tiny bay"}).json()["jobs"]
     assert reference["id"] in [j["id"] for j in listed]
-    history = httpx.get(server.url + "/api/missions").json()["missions"]["Tiny bay"]
+    history = HTTP.get(server.url + "/api/missions").json()["missions"]["Tiny bay"]
     assert history[0]["arrival"] == job["summary"]["outcomes"]["reached"]["rate"]
     print(
         f"load: {len(lat)} requests in {reference['seconds']:.1f} s, median "
@@ -198,15 +201,15 @@ def test_submit_poll_report_parquet_under_load(server, inputs, reference, tmp_pa
 def test_gate_over_http_both_ways(server, reference):
     url = f"{server.url}/api/jobs/{reference['id']}/gate"
     lenient = {"min_success": 0.0, "max_collision": 1.0, "allow_unsafe_sites": True}
-    r = httpx.post(url, json=lenient, headers=AUTH)
+    r = HTTP.post(url, json=lenient, headers=AUTH)
     assert r.status_code == 200, r.text
     assert r.json()["pass"] is True
-    r = httpx.post(url, json={**lenient, "min_success": 1.0}, headers=AUTH)
+    r = HTTP.post(url, json={**lenient, "min_success": 1.0}, headers=AUTH)
     assert r.status_code == 200 and r.json()["pass"] is False
     assert any(c["check"] == "success" and not c["pass"] for c in r.json()["checks"])
-    r = httpx.post(url, json={"min_sucess": 0.5}, headers=AUTH)
+    r = HTTP.post(url, json={"min_sucess": 0.5}, headers=AUTH)
     assert r.status_code == 400 and "min_sucess" in r.json()["error"]
-    assert httpx.post(url, json=lenient).status_code == 401
+    assert HTTP.post(url, json=lenient).status_code == 401
 
 
 def test_submit_command_waits_and_gates(server, inputs, reference, capsys, monkeypatch):
@@ -227,25 +230,25 @@ def test_cancel_keeps_a_resumable_folder(server, inputs, reference):
     job_id = _submit(server, inputs)
     data = server.data
     _wait(server, job_id, until=(), check=lambda j: _chunks_written(data, job_id) >= 1)
-    r = httpx.delete(f"{server.url}/api/jobs/{job_id}", headers=AUTH)
+    r = HTTP.delete(f"{server.url}/api/jobs/{job_id}", headers=AUTH)
     assert r.status_code == 200 and r.json()["cancel_requested"]
     job = _wait(server, job_id)
     assert job["status"] == "cancelled"
     written = _chunks_written(data, job_id)
     assert 1 <= written < 8, written
-    assert httpx.get(f"{server.url}/api/jobs/{job_id}/report/").status_code == 409
-    r = httpx.post(f"{server.url}/api/jobs/{job_id}/resume", headers=AUTH)
+    assert HTTP.get(f"{server.url}/api/jobs/{job_id}/report/").status_code == 409
+    r = HTTP.post(f"{server.url}/api/jobs/{job_id}/resume", headers=AUTH)
     assert r.status_code == 200 and r.json()["status"] == "queued"
     assert _wait(server, job_id)["status"] == "finished"
     pd.testing.assert_frame_equal(_table(server, job_id), reference["table"])
-    log = httpx.get(f"{server.url}/api/jobs/{job_id}/log").text
+    log = HTTP.get(f"{server.url}/api/jobs/{job_id}/log").text
     assert "stopped:" in log  # the first process stopped between two chunks
     # the comparison of two jobs: same campaign and seed, so paired, and no difference
-    r = httpx.get(server.url + "/api/compare", params={"a": reference["id"], "b": job_id})
+    r = HTTP.get(server.url + "/api/compare", params={"a": reference["id"], "b": job_id})
     assert r.status_code == 200, r.text
     reached = r.json()["overall"]["arrival"]
     assert r.json()["paired"] and reached["p_value"] == 1.0, reached
-    _error(httpx.get(server.url + "/api/compare", params={"a": job_id, "b": "nope"}), 404)
+    _error(HTTP.get(server.url + "/api/compare", params={"a": job_id, "b": "nope"}), 404)
 
 
 def test_server_killed_mid_job_resumes_with_the_identical_table(tmp_path, inputs, reference):
@@ -255,11 +258,11 @@ def test_server_killed_mid_job_resumes_with_the_identical_table(tmp_path, inputs
     queued = _submit(s, inputs, scenarios="8")  # waits behind it (one worker)
     _wait(s, job_id, until=(), check=lambda j: _chunks_written(data, job_id) >= 1)
     assert _chunks_written(data, job_id) < 8
-    assert httpx.get(f"{s.url}/api/jobs/{queued}").json()["status"] == "queued"
+    assert HTTP.get(f"{s.url}/api/jobs/{queued}").json()["status"] == "queued"
     s.stop(signal.SIGKILL)  # no shutdown at all: the job's process gets its parent-death signal
     s2 = Server(data).start()
     try:
-        assert httpx.get(f"{s2.url}/api/jobs/{job_id}").json()["status"] in ("queued", "running")
+        assert HTTP.get(f"{s2.url}/api/jobs/{job_id}").json()["status"] in ("queued", "running")
         job = _wait(s2, job_id)
         assert job["status"] == "finished", job["error"]
         pd.testing.assert_frame_equal(_table(s2, job_id), reference["table"])
@@ -282,66 +285,65 @@ def test_refusals(server, inputs, tmp_path, capsys):
     url = server.url + "/api/jobs"
     before = set(os.listdir(server.data / "inputs")) if (server.data / "inputs").exists() else set()
     # no token, a wrong token
-    _error(httpx.post(url, files=_upload(inputs)), 401)
-    _error(httpx.post(url, files=_upload(inputs), headers={"Authorization": "Bearer nope"}), 401)
-    _error(httpx.delete(url + "/whatever", headers={"Authorization": "Bearer nope"}), 401)
+    _error(HTTP.post(url, files=_upload(inputs)), 401)
+    _error(HTTP.post(url, files=_upload(inputs), headers={"Authorization": "Bearer nope"}), 401)
+    _error(HTTP.delete(url + "/whatever", headers={"Authorization": "Bearer nope"}), 401)
     # an upload over the server's limit (1 MB here)
     big = [*_upload(inputs), ("files", ("big.geojson", b" " * (2 * 2**20)))]
-    assert "at most" in _error(httpx.post(url, files=big, headers=AUTH), 413)
+    assert "at most" in _error(HTTP.post(url, files=big, headers=AUTH), 413)
     # more scenarios than the server runs
     line = _error(
-        httpx.post(url, files=_upload(inputs), data={"scenarios": "9999"}, headers=AUTH), 413
+        HTTP.post(url, files=_upload(inputs), data={"scenarios": "9999"}, headers=AUTH), 413
     )
     assert "scenarios" in line
     # the mission's land file outside the job's folder
     escape = tiny_campaign(
         tmp_path / "escape", SMALL, [('land = "island.geojson"', 'land = "../../etc/passwd"')]
     ).parent
-    line = _error(httpx.post(url, files=_upload(escape), headers=AUTH), 400)
+    line = _error(HTTP.post(url, files=_upload(escape), headers=AUTH), 400)
     assert "map.land" in line and "not a file of this upload" in line
     # a file name with a path in it
-    r = httpx.post(url, files=_upload(inputs, land="../island.geojson"), headers=AUTH)
+    r = HTTP.post(url, files=_upload(inputs, land="../island.geojson"), headers=AUTH)
     assert "not a plain name" in _error(r, 400)
     # a malformed campaign: the same line as the command line's, without the server's paths
     bad = tiny_campaign(tmp_path / "bad", [*SMALL, ("speed_mps = [0.25, 0.4]", "speed_mps = [0.4")])
-    line = _error(httpx.post(url, files=_upload(bad.parent), headers=AUTH), 400)
+    line = _error(HTTP.post(url, files=_upload(bad.parent), headers=AUTH), 400)
     code, _, err = run_cli(["run", bad, "--out", tmp_path / "o"], capsys)
     assert code == 2 and err.strip().replace(f"{bad.parent}/", "") == line
     # a campaign whose values are wrong (the CLI's validation, not only its syntax)
     wrong = tiny_campaign(tmp_path / "wrong", [*SMALL, ("dt_s = 0.05", "dt_s = -1.0")])
-    assert "dt_s" in _error(httpx.post(url, files=_upload(wrong.parent), headers=AUTH), 400)
+    assert "dt_s" in _error(HTTP.post(url, files=_upload(wrong.parent), headers=AUTH), 400)
     # unknown jobs, unknown shipped campaigns, unknown fields
-    _error(httpx.get(url + "/no-such-job"), 404)
-    _error(httpx.post(url, data={"shipped": "../tiny"}, headers=AUTH), 400)
-    _error(httpx.post(url, files=_upload(inputs), data={"colour": "red"}, headers=AUTH), 400)
-    _error(httpx.get(url, params={"status": "sleeping"}), 400)
+    _error(HTTP.get(url + "/no-such-job"), 404)
+    _error(HTTP.post(url, data={"shipped": "../tiny"}, headers=AUTH), 400)
+    _error(HTTP.post(url, files=_upload(inputs), data={"colour": "red"}, headers=AUTH), 400)
+    _error(HTTP.get(url, params={"status": "sleeping"}), 400)
     # nothing of a refused job was kept
     after = set(os.listdir(server.data / "inputs")) if (server.data / "inputs").exists() else set()
     assert after == before
 
 
 def test_shipped_campaign_by_name(server):
-    r = httpx.get(server.url + "/api/shipped")
+    r = HTTP.get(server.url + "/api/shipped")
     assert "tiny" in r.json()["shipped"] and "brest_gulf" in r.json()["shipped"]
-    r = httpx.post(
+    r = HTTP.post(
         server.url + "/api/jobs", data={"shipped": "tiny", "scenarios": "4"}, headers=AUTH
     )
     assert r.status_code == 201, r.text
     job = _wait(server, r.json()["id"])
     assert job["status"] == "finished" and job["summary"]["scenarios"] == 4
     # its fixed 900 s horizon is too short for some winds: the gate refuses, as on the CLI
-    r = httpx.post(f"{server.url}/api/jobs/{job['id']}/gate", json={}, headers=AUTH)
+    r = HTTP.post(f"{server.url}/api/jobs/{job['id']}/gate", json={}, headers=AUTH)
     assert "arrival cannot be judged" in _error(r, 400)
 
 
 def test_private_server_needs_the_token_for_reads(tmp_path):
     s = Server(tmp_path / "data", "--private").start()
     try:
-        _error(httpx.get(s.url + "/api/jobs"), 401)
-        assert httpx.get(s.url + "/api/jobs", headers=AUTH).status_code == 200
-        assert (
-            httpx.get(s.url + "/api/jobs", cookies={"sailverify_token": TOKEN}).status_code == 200
-        )
+        _error(HTTP.get(s.url + "/api/jobs"), 401)
+        assert HTTP.get(s.url + "/api/jobs", headers=AUTH).status_code == 200
+        with httpx.Client(timeout=120.0, cookies={"sailverify_token": TOKEN}) as browser:
+            assert browser.get(s.url + "/api/jobs").status_code == 200
     finally:
         s.stop()
 

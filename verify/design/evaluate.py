@@ -54,9 +54,7 @@ class Judge:
     executor: object = None
     evaluations: int = 0  # candidate-scenario runs so far
     engine_s: float = 0.0
-    _compiled: dict = field(default_factory=dict)
     _contexts: dict = field(default_factory=dict)
-    _segment: object = None
 
     def __post_init__(self):
         from verify.engine.ideal import Polar, water_route
@@ -135,13 +133,11 @@ class Judge:
         carry, keys, params = (jax.device_put(x, shard) for x in (carry, keys, params))
         ctx = jax.device_put(ctx, replicate)
         steps = self.campaign.block_steps
-        if self._segment is None:
-            self._segment = E.make_segment(steps)
-        if key not in self._compiled:
-            self._compiled[key] = self._segment.lower(carry, keys, params, ctx, 0).compile()
+        segment = E.make_segment(steps)
+        compiled, _ = E.compiled(segment, carry, keys, params, ctx, 0)
         t0 = time.perf_counter()
         carry, _ = E.run_to_end(
-            self._compiled[key],
+            compiled,
             carry,
             keys,
             params,
@@ -149,7 +145,7 @@ class Judge:
             int(horizon[:n].max()),
             steps,
             n,
-            compact=self._segment,
+            compact=segment,
         )
         self.engine_s += time.perf_counter() - t0
         self.evaluations += n

@@ -296,7 +296,6 @@ class ChunkEngine:
         self.segment = E.make_segment(campaign.block_steps)
         self.shard, replicate = _shardings(self.devices)
         self.ctx_d = jax.device_put(self.ctx, replicate)  # shared by every batch
-        self.compiled = None
 
     def run(self, ids, cols=None, on_segment=None):
         """Run the scenarios at positions ``ids`` (or given by ``cols``, explicit columns
@@ -314,13 +313,10 @@ class ChunkEngine:
         carry = E.init_carry(start, params, self.ctx, padding, horizon)
         carry, keys, params = (jax.device_put(x, self.shard) for x in (carry, keys, params))
         t0 = time.perf_counter()
-        compile_s = 0.0
-        if self.compiled is None:
-            self.compiled = self.segment.lower(carry, keys, params, self.ctx_d, 0).compile()
-            compile_s = round(time.perf_counter() - t0, 3)
+        compiled, compile_s = E.compiled(self.segment, carry, keys, params, self.ctx_d, 0)
         real = len(cols["scenario_id"])
         carry, samples = E.run_to_end(
-            self.compiled,
+            compiled,
             carry,
             keys,
             params,

@@ -17,7 +17,10 @@ sailing is a timeout. A scenario that ended freezes: its state and record no lon
 
 from __future__ import annotations
 
+import functools
 import math
+import time
+from collections import OrderedDict
 from typing import NamedTuple
 
 import jax
@@ -299,6 +302,7 @@ def _sample(c: Carry, alive) -> TrackSample:
     return TrackSample(alive, b.x, b.y, b.theta, b.v, c.sim.ctrl.site, c.sim.ctrl.heading_idx)
 
 
+@functools.cache
 def make_segment(steps: int, blocks: int = BLOCKS_PER_SEGMENT):
     """A jitted function running ``blocks`` blocks of ``steps`` steps from block ``first``."""
 
@@ -313,6 +317,7 @@ def make_segment(steps: int, blocks: int = BLOCKS_PER_SEGMENT):
     return jax.jit(segment)
 
 
+@functools.cache
 def make_saving_segment(steps: int, blocks: int, score=None):
     """A jitted function running ``blocks`` blocks of ``steps`` steps from each lane's own
     block ``first`` ([n]) and returning the carry after every block (leaves [blocks, n,
@@ -329,6 +334,7 @@ def make_saving_segment(steps: int, blocks: int, score=None):
     return jax.jit(segment)
 
 
+@functools.cache
 def make_replay_block(steps: int):
     """A jitted block that also returns the `SimState` after every step (for replay)."""
 
@@ -336,6 +342,35 @@ def make_replay_block(steps: int):
         return _block(carry, keys, params, ctx, b, steps, per_step=True)
 
     return jax.jit(block)
+
+
+# Executables compiled in this process, by function and argument signature: a campaign's
+# engine, a design's evaluator and an audit built one after another for the same mission
+# shapes then compile once (jit's own cache does not cover `lower().compile()`).
+_COMPILED: OrderedDict = OrderedDict()
+_COMPILED_KEEP = 32
+
+
+def _signature(x):
+    if isinstance(x, jax.Array):
+        return (x.shape, x.dtype, getattr(x, "weak_type", False), x.sharding)
+    return (type(x), np.shape(x), np.result_type(x))
+
+
+def compiled(fn, *args):
+    """(``fn`` lowered and compiled for the shapes, dtypes and shardings of ``args``,
+    seconds spent compiling: 0.0 when this process had compiled it already)."""
+    leaves, tree = jax.tree.flatten(args)
+    key = (fn, tree, tuple(_signature(x) for x in leaves))
+    if key in _COMPILED:
+        _COMPILED.move_to_end(key)
+        return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    exe = fn.lower(*args).compile()
+    _COMPILED[key] = exe
+    while len(_COMPILED) > _COMPILED_KEEP:
+        _COMPILED.popitem(last=False)
+    return exe, round(time.perf_counter() - t0, 3)
 
 
 def lanes(n: int, devices: int = 1) -> int:

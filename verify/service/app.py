@@ -9,6 +9,7 @@ jobs run in their own processes (`verify.service.scheduler`). Errors are JSON
 the limits.
 """
 
+import importlib
 import json
 import secrets
 import shutil
@@ -86,6 +87,9 @@ def create_app(config: ServiceConfig, start_jobs: bool = True):
 
     @asynccontextmanager
     async def lifespan(app):
+        # a job's inputs are validated as `sailverify run` does (JAX, the mission
+        # compiler): imported before the first answer, not inside the first upload's
+        await run_in_threadpool(importlib.import_module, "verify.engine.campaign")
         if start_jobs:
             scheduler.start()
         yield
