@@ -34,6 +34,11 @@ def wrap_360(deg):
     return deg % 360.0
 
 
+def bearing_offset(a_deg, b_deg):
+    """Signed difference ``a - b`` of two bearings (degrees), in [-180, 180)."""
+    return (a_deg - b_deg + 180.0) % 360.0 - 180.0
+
+
 def bearing_to_math(bearing_deg):
     """Compass bearing (degrees, 0 = north, clockwise) -> math angle (radians, CCW from east)."""
     return wrap_pi((90.0 - bearing_deg) * _DEG)

@@ -9,6 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from model.angles import (
+    bearing_offset,
     bearing_to_math,
     deg_to_rad,
     math_to_bearing,
@@ -98,3 +99,17 @@ def test_same_results_on_floats_numpy_and_jax():
     assert np.allclose(bearing_to_math(b), expect)
     assert np.allclose(np.asarray(bearing_to_math(jnp.asarray(b))), expect)
     assert np.allclose(np.asarray(wind_from_to_psi(jnp.asarray(b))), wind_from_to_psi(b))
+
+
+@pytest.mark.parametrize("a, b, off", [(10, 350, 20), (350, 10, -20), (90, 270, -180), (0, 0, 0)])
+def test_bearing_offset_known_values(a, b, off):
+    assert bearing_offset(a, b) == pytest.approx(off)
+
+
+@given(finite_deg, finite_deg)
+def test_bearing_offset_is_the_shortest_turn(a, b):
+    off = bearing_offset(a, b)
+    assert -180.0 <= off < 180.0
+    # independent: the angle of the unit vector of a seen from b's
+    turn = math.degrees(math.atan2(math.sin(math.radians(a - b)), math.cos(math.radians(a - b))))
+    assert abs(abs(off) - abs(turn)) < 1e-6

@@ -34,7 +34,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Point
 
-from model.angles import deg_to_rad, rad_to_deg
+from model.angles import bearing_offset, deg_to_rad, rad_to_deg
 from verify.missions.mission import nearest_site
 
 LAND, OUT, STUCK = "land", "out of the area", "no sailable heading"
@@ -48,7 +48,7 @@ SWEEP_HORIZON_FACTOR = 4.0
 
 def _angle_diff(a, b):
     """Absolute difference of two bearings (deg), in [0, 180]."""
-    return np.abs((np.asarray(a) - b + 180.0) % 360.0 - 180.0)
+    return np.abs(bearing_offset(np.asarray(a), b))
 
 
 def _ranges(winds, bad) -> list[list[float]]:

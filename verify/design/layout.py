@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from model.angles import bearing_to_math
+from model.angles import bearing_offset, bearing_to_math
 
 SHORE_PENALTY = 3.0  # extra cost per metre at the shore (falls to 0 at shore_scale)
 HEADING_STEP_DEG = 10.0  # candidate headings: every 10 degrees
@@ -214,7 +214,7 @@ def heading_scores(cm, i, points, owner, clear: Field, to_target: Field, no_go_d
     made = np.clip(np.where(np.isfinite(d1), d0 - d1, -2.0 * look) / look, -2.0, 2.0)
     progress = np.mean(np.where(np.isfinite(d0), made, 0.0), axis=1)
     winds = np.arange(0.0, 360.0, WIND_STEP_DEG)
-    off = np.abs((headings[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)  # TWA
+    off = np.abs(bearing_offset(headings[:, None], winds[None, :]))  # TWA
     sailable = off > no_go_deg + SAIL_MARGIN_DEG
     worth = speed(off) * progress[:, None] + UNSAFE * (1.0 - safe[:, None])
     return HeadingScores(headings, safe, progress, sailable, worth)
@@ -281,7 +281,7 @@ def _steered(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
 
 def _unlike(steer: np.ndarray, one: np.ndarray) -> np.ndarray:
     """[T] for how many winds each row of ``steer`` steers unlike ``one`` ([W])."""
-    d = np.abs((steer - one + 180.0) % 360.0 - 180.0)
+    d = np.abs(bearing_offset(steer, one))
     differ = np.where(
         np.isnan(steer) | np.isnan(one), np.isnan(steer) != np.isnan(one), d >= DISTINCT_DEG
     )

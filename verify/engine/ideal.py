@@ -25,7 +25,7 @@ import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from model.angles import deg_to_rad
+from model.angles import bearing_offset, deg_to_rad
 
 
 class WaterGraph(NamedTuple):
@@ -143,7 +143,7 @@ def ideal_times(route, polar: Polar, wind_from_deg, wind_speed_mps, radius_m: fl
     length = np.hypot(d[:, 0], d[:, 1])
     length[-1] = max(length[-1] - radius_m, 0.0)  # arriving means entering the circle
     bearing = np.degrees(np.arctan2(d[:, 0], d[:, 1]))  # compass bearing of each leg
-    phi = deg_to_rad((bearing[None, :] - wind_from[:, None] + 180.0) % 360.0 - 180.0)
+    phi = deg_to_rad(bearing_offset(bearing[None, :], wind_from[:, None]))
     vmg = polar.vmg(phi) * a[:, None]
     with np.errstate(divide="ignore"):
         t = np.where(vmg > 0.0, length[None, :] / np.where(vmg > 0.0, vmg, 1.0), np.inf)
