@@ -8,6 +8,7 @@ chunks to be interrupted between.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pandas as pd
 import pytest
@@ -37,7 +39,14 @@ pytestmark = pytest.mark.xdist_group("service")  # one server per run (make test
 TOKEN = "test-token-0123456789abcdef"
 # generous: on a loaded 2-core CI machine a job's validation (a mission compiled) can take
 # many seconds; what the tests judge is the answer, and the load test its own latencies
-HTTP = httpx.Client(timeout=120.0)
+# (httpx's module functions, not a Client: no cookie jar carried from one request to the
+# next, so every request says exactly what it sends)
+HTTP = SimpleNamespace(
+    **{
+        verb: functools.partial(getattr(httpx, verb), timeout=120.0)
+        for verb in ("get", "post", "delete")
+    }
+)
 # 64 scenarios in 8 chunks, westerly winds and a fair horizon (so that the gate can judge)
 SMALL = [
     ("scenarios = 200", "scenarios = 64"),
