@@ -24,10 +24,12 @@ demo: $(STAMP)
 	$(VENV)/bin/sailverify report $(OUT)/brest_gulf/campaign
 
 # The suite's processes (both workers, the CLI and server subprocesses, Ray's workers)
-# share one persistent XLA cache: the same mission shapes compile once per suite.
+# share one persistent XLA cache: the same mission shapes compile once per suite, and
+# the small programs of the eager steps too (JAX's default keeps only compiles over 1 s).
 test: $(STAMP)
 	JAX_COMPILATION_CACHE_DIR=$${JAX_COMPILATION_CACHE_DIR:-$(CURDIR)/.cache/jax} \
-		$(PY) -m pytest -q -n 2 --dist loadgroup --durations=15
+	JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
+		$(PY) -m pytest -q -n 2 --dist loadgroup --durations=30
 
 # The project judged by its own tool: the shipped designed missions audited (printed, not
 # gating: see the README for what the audit still finds), and a small fixed-seed campaign

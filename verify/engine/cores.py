@@ -10,7 +10,9 @@ def use_all_cores() -> None:
     """One XLA host device per core, so that a chunk is sharded over all of them.
 
     Must run before JAX is first imported (a no-op after); the persistent cache avoids
-    recompiling the chunk function in every run.
+    recompiling the chunk function in every run, and the small programs of the eager
+    steps round it too (JAX caches only compiles over a second by default: a tiny
+    campaign's hundred others took 10 of its 25 s in every new process).
     """
     if "jax" in sys.modules:
         return
@@ -20,3 +22,4 @@ def use_all_cores() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
     cache = os.path.join(os.path.expanduser("~"), ".cache", "sailverify", "jax")
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
