@@ -227,6 +227,38 @@ def test_the_candidate_lists_of_a_site_steer_differently():
     assert w[0] == pytest.approx(list_worth(hs, apart).max())
 
 
+def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_not():
+    """A cell whose shore lies north: the headings toward it are safe from 60 % of the
+    cell and are worth the most in the winds where they are the first sailable ones; a
+    boat can end on any heading of its list, so the first option lists only safe ones."""
+    import numpy as np
+
+    from verify.design.layout import (
+        HEADING_STEP_DEG,
+        SAFE_LISTED,
+        HeadingScores,
+        best_lists,
+        list_worth,
+    )
+
+    h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    winds = np.arange(0.0, 360.0, 5.0)
+    off = np.abs((h[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)
+    north = np.abs((h + 180.0) % 360.0 - 180.0) <= 30.0
+    safe = np.where(north, 0.6, 1.0)
+    worth = np.where(north, 2.0, np.cos(np.radians(h - 90.0)))[:, None] + 0.0 * winds
+    hs = HeadingScores(h, safe, np.zeros_like(h), off > 30.0, worth)
+    lists, w = best_lists(hs, n=6)
+    index = (lists / HEADING_STEP_DEG).astype(int)
+    assert len(lists) == 6 and all(safe[row].min() >= SAFE_LISTED for row in index)
+    # by worth alone a list with a heading toward the shore would have come first
+    every = np.array(np.meshgrid(*[np.arange(len(h))] * 3, indexing="ij")).reshape(3, -1).T
+    gap = np.abs((every[:, :, None] - every[:, None, :] + 18) % 36 - 18) * HEADING_STEP_DEG
+    apart = every[np.all(np.where(~np.eye(3, dtype=bool), gap >= 30.0, True), axis=(1, 2))]
+    assert safe[apart[np.argmax(list_worth(hs, apart))]].min() < SAFE_LISTED
+    assert w[0] < list_worth(hs, apart).max()
+
+
 def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline():
     import time
 

@@ -41,6 +41,7 @@ SAIL_MARGIN_DEG = 8.0  # a heading this close to the no-go zone counts as unsail
 WIND_STEP_DEG = 5.0
 MAX_RAY_STEPS = 300
 FAR_SPACING = 6.0  # far from the route, sites are up to this many route spacings apart
+SAFE_LISTED = 0.9  # lists whose every heading is safe from this much of the cell come first
 UNSAFE = -10.0  # worth of a heading that can reach land, per unit of unsafe fraction
 NONE_SAILABLE = -5.0  # worth of a wind for which no heading of the list can be sailed
 TRY_COST = 0.05  # worth lost for each unsailable heading tried first (a boat steered into
@@ -236,21 +237,28 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     ``min_gap_deg`` apart, that steer differently: ([n, length] compass bearings, [n]
     worths), best first.
 
-    Lists are drawn from the headings that are some use (safe from at least half of the
-    cell, or the safest there are); where too few of them are far enough apart (a cell
-    hemmed in by land), from all headings, the worth weighing their danger. Each list
-    kept steers a heading at least `DISTINCT_DEG` away from every better list's for at
-    least `DISTINCT_WINDS` winds of the grid (or sails where it cannot): lists that
-    differ by a heading step here and there behave alike, and a search among them would
-    not find the other tack that a cell's neighbours need."""
+    Lists whose every heading is safe from nearly all of the cell (`SAFE_LISTED`) come
+    first, best first: a boat can end on any heading of its list (the course check moves
+    it on whenever one does not make way), while a list's worth counts each heading only
+    in the winds where it is the first sailable one, so a third heading that sails onto
+    the shore from half of the cell would cost it little (on the Brest mission designed
+    without this, 18 of 128 sites listed one, safe from 51 to 64 % of the cell, and the
+    boats that collided sailed such headings). Then the lists of headings that are some
+    use (safe from at least half of the cell, or the safest there are); where too few of
+    them are far enough apart (a cell hemmed in by land), of all headings, the worth
+    weighing their danger. Each list kept steers a heading at least `DISTINCT_DEG` away
+    from every better list's for at least `DISTINCT_WINDS` winds of the grid (or sails
+    where it cannot): lists that differ by a heading step here and there behave alike,
+    and a search among them would not find the other tack that a cell's neighbours
+    need."""
+    h = len(hs.headings_deg)
     useful = np.nonzero((hs.safe >= 0.5) | (hs.safe == hs.safe.max()))[0]
-    idx = _spread_lists(useful, len(hs.headings_deg), length, min_gap_deg)
+    idx = _spread_lists(useful, h, length, min_gap_deg)
     if len(idx) == 0:
-        idx = _spread_lists(
-            np.arange(len(hs.headings_deg)), len(hs.headings_deg), length, min_gap_deg
-        )
+        idx = _spread_lists(np.arange(h), h, length, min_gap_deg)
     w = list_worth(hs, idx)
-    order = np.argsort(-w, kind="stable")
+    safe = hs.safe[idx].min(axis=1) >= SAFE_LISTED
+    order = np.lexsort((-w, ~safe))  # the all-safe lists first, each part best first
     idx, w = idx[order], w[order]
     steer = _steered(hs, idx)  # [T, W] compass deg, NaN: none sailable
     top, apart = [], np.full(len(idx), np.inf)
