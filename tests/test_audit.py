@@ -165,13 +165,14 @@ def test_sweep_speeds_come_from_the_campaign_and_are_named(tmp_path, capsys):
     (tmp_path / "c.toml").write_text(
         '[campaign]\nname = "c"\nmission = "mission.toml"\nscenarios = 4\nseed = 1\n'
         "horizon_s = 600.0\ndt_s = 0.1\nchunk_size = 64\nrecord_every_s = 5.0\n"
-        "[wind]\nfrom_deg = [0.0, 360.0]\nspeed_mps = [0.1, 0.2]\n"
+        "[wind]\nfrom_deg = [0.0, 360.0]\nspeed_mps = [0.5, 0.7]\n"
     )
+    # (winds faster than the defaults: the runs are shorter; the horizon is in ideal times)
     args = ["audit", path, "--wind-step", "90", "--campaign", tmp_path / "c.toml"]
     code, out, err = run_cli([*args, "--out", tmp_path / "a"], capsys)
     result = json.loads((tmp_path / "a" / "audit.json").read_text())
-    assert result["sweep_summary"]["speeds_mps"] == pytest.approx([0.1, 0.15, 0.2])
-    assert f"wind sweep speeds: 0.1, 0.15, 0.2 m/s (campaign {tmp_path / 'c.toml'})" in out
+    assert result["sweep_summary"]["speeds_mps"] == pytest.approx([0.5, 0.6, 0.7])
+    assert f"wind sweep speeds: 0.5, 0.6, 0.7 m/s (campaign {tmp_path / 'c.toml'})" in out
 
 
 def test_the_first_versions_lake_fails_the_progress_check_where_its_boats_fail(tmp_path, capsys):

@@ -260,15 +260,24 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     safe = hs.safe[idx].min(axis=1) >= SAFE_LISTED
     order = np.lexsort((-w, ~safe))  # the all-safe lists first, each part best first
     idx, w = idx[order], w[order]
-    steer = _steered(hs, idx)  # [T, W] compass deg, NaN: none sailable
-    top, apart = [], np.full(len(idx), np.inf)
-    while len(top) < n:
-        free = np.nonzero(apart >= DISTINCT_WINDS)[0]
-        if len(free) == 0:
+    top, kept = [], []  # indices of the lists kept, and what they steer ([W] each)
+    # in blocks, best first: the lists kept are near the top, and a site has tens of
+    # thousands of lists (comparing them all with each kept one took most of the time of
+    # a design's set-up); a list before the one kept stays unlike-free: the same choice
+    for start in range(0, len(idx), UNLIKE_BLOCK):
+        block = _steered(hs, idx[start : start + UNLIKE_BLOCK])  # compass deg, NaN: none
+        apart = np.full(len(block), np.inf)
+        for one in kept:
+            apart = np.minimum(apart, _unlike(block, one))
+        while len(top) < n:
+            free = np.nonzero(apart >= DISTINCT_WINDS)[0]
+            if len(free) == 0:
+                break
+            top.append(start + int(free[0]))  # the best list not like any kept
+            kept.append(block[free[0]])
+            apart = np.minimum(apart, _unlike(block, kept[-1]))
+        if len(top) == n:
             break
-        k = int(free[0])  # the best list not like any kept
-        top.append(k)
-        apart = np.minimum(apart, _unlike(steer, steer[k]))
     return hs.headings_deg[idx[top]], w[top]
 
 
@@ -276,6 +285,7 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
 # far apart (or one list has a sailable heading and the other none)
 DISTINCT_WINDS = 6
 DISTINCT_DEG = 25.0
+UNLIKE_BLOCK = 1024  # lists compared at a time
 
 
 def _steered(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
