@@ -259,12 +259,17 @@ def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_no
     assert w[0] < list_worth(hs, apart).max()
 
 
-def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline():
+def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
     import time
 
     import numpy as np
 
-    from verify.design.search import CONTROLLER_TRIES, Plan, Search
+    from verify.design import search as S
+    from verify.design.search import Plan, Search
+
+    # settings that need no geometry (a margin try needs the mission's)
+    CONTROLLER_TRIES = tuple({"rudder_gain": g} for g in (1.0, 2.0, 3.0, 4.0, 5.0))
+    monkeypatch.setattr(S, "CONTROLLER_TRIES", CONTROLLER_TRIES)
 
     class SlowJudge:  # each evaluation takes 0.3 s; a setting never helps
         n = 4
