@@ -183,25 +183,44 @@ def test_a_cell_hemmed_in_by_land_still_gets_heading_lists():
     assert np.all(np.diff(w) <= 0)
 
 
-def test_the_candidate_lists_of_a_site_steer_differently():
-    """The search tries a site's other lists on the engine: lists that differ by a heading
-    step here and there steer alike in nearly every wind and would waste its runs."""
+def _scores(safe=None, worth=None):
+    """`HeadingScores` on the 10 degree candidates in open water (the no-go zone 30 deg
+    each side of the wind): ``safe`` and ``worth`` per heading, by default all safe and
+    worth the progress toward a target due east. Also the wind grid."""
     import numpy as np
 
-    from verify.design.layout import (
-        DISTINCT_DEG,
-        DISTINCT_WINDS,
-        HEADING_STEP_DEG,
-        HeadingScores,
-        best_lists,
-        list_worth,
-    )
+    from verify.design.layout import HEADING_STEP_DEG, HeadingScores
 
     h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
     winds = np.arange(0.0, 360.0, 5.0)
     off = np.abs((h[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)
-    worth = np.cos(np.radians(h - 90.0))[:, None] + 0.0 * winds  # open water, target east
-    hs = HeadingScores(h, np.ones_like(h), np.zeros_like(h), off > 30.0, worth)
+    safe = np.ones_like(h) if safe is None else safe
+    worth = np.cos(np.radians(h - 90.0)) if worth is None else worth
+    return HeadingScores(h, safe, np.zeros_like(h), off > 30.0, worth[:, None] + 0.0 * winds), winds
+
+
+def _every_list(hs):
+    """Every ordered list of three candidates at least 30 deg apart ([T, 3] indices), by
+    brute force, and each one's worth."""
+    import numpy as np
+
+    from verify.design.layout import HEADING_STEP_DEG, list_worth
+
+    n = len(hs.headings_deg)
+    every = np.array(np.meshgrid(*[np.arange(n)] * 3, indexing="ij")).reshape(3, -1).T
+    gap = np.abs((every[:, :, None] - every[:, None, :] + n // 2) % n - n // 2)
+    apart = every[
+        np.all(np.where(~np.eye(3, dtype=bool), gap * HEADING_STEP_DEG >= 30.0, True), axis=(1, 2))
+    ]
+    return apart, list_worth(hs, apart)
+
+
+def test_the_candidate_lists_of_a_site_steer_differently():
+    """The search tries a site's other lists on the engine: lists that differ by a heading
+    step here and there steer alike in nearly every wind and would waste its runs."""
+    from verify.design.layout import DISTINCT_DEG, DISTINCT_WINDS, best_lists
+
+    hs, winds = _scores()
     lists, w = best_lists(hs, n=6)
 
     def steered(lst):  # the first sailable heading in each wind, by hand
@@ -221,10 +240,7 @@ def test_the_candidate_lists_of_a_site_steer_differently():
     for k in range(1, 6):
         assert all(unlike(runs[k], runs[j]) >= DISTINCT_WINDS for j in range(k))
     # the first is still the best list there is
-    every = np.array(np.meshgrid(*[np.arange(len(h))] * 3, indexing="ij")).reshape(3, -1).T
-    gap = np.abs((every[:, :, None] - every[:, None, :] + 18) % 36 - 18) * HEADING_STEP_DEG
-    apart = every[np.all(np.where(~np.eye(3, dtype=bool), gap >= 30.0, True), axis=(1, 2))]
-    assert w[0] == pytest.approx(list_worth(hs, apart).max())
+    assert w[0] == pytest.approx(_every_list(hs)[1].max())
 
 
 def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_not():
@@ -233,30 +249,19 @@ def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_no
     boat can end on any heading of its list, so the first option lists only safe ones."""
     import numpy as np
 
-    from verify.design.layout import (
-        HEADING_STEP_DEG,
-        SAFE_LISTED,
-        HeadingScores,
-        best_lists,
-        list_worth,
-    )
+    from verify.design.layout import HEADING_STEP_DEG, SAFE_LISTED, best_lists
 
     h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
-    winds = np.arange(0.0, 360.0, 5.0)
-    off = np.abs((h[:, None] - winds[None, :] + 180.0) % 360.0 - 180.0)
     north = np.abs((h + 180.0) % 360.0 - 180.0) <= 30.0
     safe = np.where(north, 0.6, 1.0)
-    worth = np.where(north, 2.0, np.cos(np.radians(h - 90.0)))[:, None] + 0.0 * winds
-    hs = HeadingScores(h, safe, np.zeros_like(h), off > 30.0, worth)
+    hs, _ = _scores(safe, np.where(north, 2.0, np.cos(np.radians(h - 90.0))))
     lists, w = best_lists(hs, n=6)
     index = (lists / HEADING_STEP_DEG).astype(int)
     assert len(lists) == 6 and all(safe[row].min() >= SAFE_LISTED for row in index)
     # by worth alone a list with a heading toward the shore would have come first
-    every = np.array(np.meshgrid(*[np.arange(len(h))] * 3, indexing="ij")).reshape(3, -1).T
-    gap = np.abs((every[:, :, None] - every[:, None, :] + 18) % 36 - 18) * HEADING_STEP_DEG
-    apart = every[np.all(np.where(~np.eye(3, dtype=bool), gap >= 30.0, True), axis=(1, 2))]
-    assert safe[apart[np.argmax(list_worth(hs, apart))]].min() < SAFE_LISTED
-    assert w[0] < list_worth(hs, apart).max()
+    every, worth = _every_list(hs)
+    assert safe[every[np.argmax(worth)]].min() < SAFE_LISTED
+    assert w[0] < worth.max()
 
 
 def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
