@@ -43,10 +43,9 @@ CONTROLLER_TRIES = (
     # the shipped Brest mission, 512 scenarios: 62.9 % arrival and 0.6 % collisions with
     # 40 m everywhere, 88.5 % and 1.6 % with each site's own margin up to 400 m) and that
     # a Brest-sized search's 15 minutes did not reach at the end of the list (five tries
-    # took them). A site
-    # margin of 40 m first: the sites' own margins are never narrower than the
-    # controller's, so those near the shore keep 40 m rather than the default 15 m,
-    # which GPS noise along an edge crosses.
+    # took them). A site margin of 40 m first: the sites' own margins are never narrower
+    # than the controller's, so those near the shore keep 40 m rather than the default
+    # 15 m, which GPS noise along an edge crosses.
     {"site_margin": 40.0},
     # every site its own margin (m), the widest its headings allow up to this: a beat
     # tacks where it crosses a cell's edge (wide in open water: tacks far apart), and

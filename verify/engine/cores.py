@@ -12,7 +12,7 @@ def use_all_cores() -> None:
     Must run before JAX is first imported (a no-op after); the persistent cache avoids
     recompiling the chunk function in every run, and the small programs of the eager
     steps round it too (JAX caches only compiles over a second by default: a tiny
-    campaign's hundred others took 10 of its 25 s in every new process).
+    campaign in a new process recompiled about a hundred of them, a third of its time).
     """
     if "jax" in sys.modules:
         return
