@@ -39,24 +39,28 @@ from verify.design.evaluate import Judge, heading_table
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
-    # First the margins, the settings that matter most where boats beat up a channel (on
-    # the shipped Brest mission, 512 scenarios: 62.9 % arrival and 0.6 % collisions with
-    # 40 m everywhere, 88.5 % and 1.6 % with each site's own margin up to 400 m) and that
-    # a Brest-sized search's 15 minutes did not reach at the end of the list (five tries
-    # took them). A site margin of 40 m first: the sites' own margins are never narrower
-    # than the controller's, so those near the shore keep 40 m rather than the default
-    # 15 m, which GPS noise along an edge crosses.
+    # In the order of their worth on Brest-sized missions, whose 15 minutes fit about
+    # five tries: from the default controller, the sweep's early end and a tighter
+    # mainsheet minimum took a Brest design's score from 6.7 to 0.46 (the wind's
+    # estimate, tried with them, was not kept there); then the margins (on the shipped Brest mission, 512 scenarios:
+    # 62.9 % arrival and 0.6 % collisions with 40 m everywhere, 88.5 % and 1.6 % with
+    # each site's own margin up to 400 m), which the old order (margins sixth) never
+    # reached, and which, tried first from the default controller (boats in irons,
+    # collisions), looked worse than 40 m everywhere.
+    {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
+    {"sheet_min": math.radians(25.0)},
+    {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
+    # a site margin of 40 m before the sites' own margins, which are never narrower than
+    # the controller's: those near the shore then keep 40 m rather than the default 15 m,
+    # which GPS noise along an edge crosses
     {"site_margin": 40.0},
     # every site its own margin (m), the widest its headings allow up to this: a beat
     # tacks where it crosses a cell's edge (wide in open water: tacks far apart), and
     # near the shore a narrow one keeps a boat from holding its heading onto land
     {"margin_cap": 400.0},
     {"margin_cap": 150.0},
-    {"sheet_min": math.radians(25.0)},
     {"sheet_min": math.radians(30.0)},
     {"sheet_min": math.radians(20.0)},
-    {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
-    {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
     {"check_grace": 60.0},
     {"check_grace": 90.0},
     {"check_window": 20.0},
