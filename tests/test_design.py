@@ -16,6 +16,12 @@ from tests.campaign_files import tiny_campaign
 from tests.clirun import run_cli
 
 BUDGET = "4"  # minutes
+# design's search, cut by its budget before it has tried every controller setting, can
+# miss the gate (a clean-clone CI beside other work, 4 minutes: 81 % arrival after 3.4
+# minutes of search, under the gate's 80 % lower bound); with room it stops when nothing
+# is left to try (2.4 minutes beside another test on this 2-core machine), and the
+# result no longer depends on the load
+DESIGN_BUDGET = "6"
 EASY = [
     ("horizon_s = 900.0", 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 3600.0'),
     ("scenarios = 200", "scenarios = 64"),
@@ -42,9 +48,9 @@ def _blank_campaign(folder, edits=EASY):
 def test_design_turns_a_mission_without_sites_into_one_that_passes(tmp_path, capsys):
     c = _blank_campaign(tmp_path / "in")
     out = tmp_path / "designed"
-    # the search stops early when nothing is left to try (about 30 s here on an idle
-    # machine); the budget leaves room for a loaded CI worker
-    code, stdout, err = run_cli(["design", c, "--out", out, "--budget-minutes", BUDGET], capsys)
+    code, stdout, err = run_cli(
+        ["design", c, "--out", out, "--budget-minutes", DESIGN_BUDGET], capsys
+    )
     assert code == 0, stdout + err
     assert "design: start" in err and "min left" in err  # progress on stderr
     report = json.loads((out / "design.json").read_text())

@@ -42,11 +42,11 @@ CONTROLLER_TRIES = (
     # In the order of their worth on Brest-sized missions, whose 15 minutes fit about
     # five tries: from the default controller, the sweep's early end and a tighter
     # mainsheet minimum took a Brest design's score from 6.7 to 0.46 (the wind's
-    # estimate, tried with them, was not kept there); then the margins (on the shipped Brest mission, 512 scenarios:
-    # 62.9 % arrival and 0.6 % collisions with 40 m everywhere, 88.5 % and 1.6 % with
-    # each site's own margin up to 400 m), which the old order (margins sixth) never
-    # reached, and which, tried first from the default controller (boats in irons,
-    # collisions), looked worse than 40 m everywhere.
+    # estimate, tried with them, was not kept there); then the margins (on the shipped
+    # Brest mission, 512 scenarios: 62.9 % arrival and 0.6 % collisions with 40 m
+    # everywhere, 88.5 % and 1.6 % with each site's own margin up to 400 m), which the
+    # old order (margins sixth) never reached, and which, tried first from the default
+    # controller (boats in irons, collisions), looked worse than 40 m everywhere.
     {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
     {"sheet_min": math.radians(25.0)},
     {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
