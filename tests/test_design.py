@@ -270,35 +270,93 @@ def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_no
     assert w[0] < worth.max()
 
 
-def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
+class _FakeJudge:
+    """The search's judge without the engine: a lane's cost is ``cost_of(its controller
+    settings)``; every batch takes ``delay`` seconds, however many lanes it has."""
+
+    n = 128  # four plans to a batch (MAX_LANES 512)
+
+    def __init__(self, cost_of, delay=0.0):
+        from types import SimpleNamespace
+
+        from model.controller import ControllerParams
+
+        self.cm = SimpleNamespace(mission=SimpleNamespace(controller=ControllerParams()))
+        self.cost_of, self.delay = cost_of, delay
+        self.evaluations = self.batches = 0
+        self.seen = []  # the controller settings run
+
+    def run(self, tables, scenarios, controller):
+        import time
+
+        import numpy as np
+
+        time.sleep(self.delay)
+        self.evaluations += len(scenarios)
+        self.batches += 1
+        self.seen += [c for c in controller if c not in self.seen]
+        return {"cost": np.array([self.cost_of(c) for c in controller], float)}
+
+    def lane_cost(self, res):
+        return res["cost"]
+
+
+def _one_site_search(monkeypatch, tries, judge, budget_s=60.0):
     import time
 
     import numpy as np
 
+    from verify.design import mission_file
     from verify.design import search as S
-    from verify.design.search import Plan, Search
 
-    # settings that need no geometry (a margin try needs the mission's)
-    CONTROLLER_TRIES = tuple({"rudder_gain": g} for g in (1.0, 2.0, 3.0, 4.0, 5.0))
-    monkeypatch.setattr(S, "CONTROLLER_TRIES", CONTROLLER_TRIES)
+    monkeypatch.setattr(S, "CONTROLLER_TRIES", tries)
+    monkeypatch.setattr(mission_file, "compiled", lambda cm, sites, controller: cm)
+    plan = S.Plan(np.zeros((1, 2)), [[[0.0, 90.0]]], np.zeros(1, int), ["x"], np.zeros(1, bool))
+    return plan, S.Search(judge, None, time.monotonic() + budget_s, log=lambda s: None)
 
-    class SlowJudge:  # each evaluation takes 0.3 s; a setting never helps
-        n = 4
-        evaluations = 0
 
-        def run(self, tables, scenarios, controller):
-            time.sleep(0.3)
-            self.evaluations += len(scenarios)
-            return {}
+def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
+    import time
 
-        def lane_cost(self, res):
-            return np.ones(self.n)
+    from verify.design.search import MAX_LANES
 
-    plan = Plan(np.zeros((1, 2)), [[[0.0, 90.0]]], np.zeros(1, int), ["x"], np.zeros(1, bool))
+    # settings that need no geometry (a margin try needs the mission's), more than the
+    # batches that fit: each batch takes 0.3 s; a setting never helps
+    per_batch = MAX_LANES // _FakeJudge.n
+    tries = tuple({"rudder_gain": 1.0 + k / 100} for k in range(10 * per_batch))
+    judge = _FakeJudge(lambda c: 1.0, delay=0.3)
+    plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=0.75)
     t0 = time.monotonic()
-    search = Search(SlowJudge(), None, t0 + 0.75, log=lambda s: None)
-    search._controller_round(plan, np.ones(4), {})
-    # two tries fit (0.6 s); a third would end at 0.9 s: it is not started (before, it
+    search._controller_round(plan)
+    # two batches fit (0.6 s); a third would end at 0.9 s: it is not started (before, it
     # was, and the search ended 0.15 s late)
     assert time.monotonic() - t0 < 0.75
-    assert 0 < search.judge.evaluations <= 2 * SlowJudge.n < len(CONTROLLER_TRIES) * SlowJudge.n
+    assert judge.batches == 2
+
+
+def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps(monkeypatch):
+    """Several tries share a batch; of two that each help, the better is kept and the
+    other is tried again on top of it, so both end up set, as one after the other would;
+    a setting the controller has already is not run."""
+    from model.controller import ControllerParams
+
+    same = {"rudder_gain": ControllerParams().rudder_gain}
+    tries = (
+        same,
+        {"rudder_gain": 2.0},
+        {"rudder_gain": 4.0},
+        {"sheet_min": 0.5},
+        {"sweep_stop": 0.5},
+    )
+
+    def cost_of(c):  # rudder gain 4 and a 0.5 rad sheet minimum both help; nothing else
+        return 5.0 - 2.0 * (c.get("rudder_gain") == 4.0) - 1.0 * (c.get("sheet_min") == 0.5)
+
+    judge = _FakeJudge(cost_of)
+    plan, search = _one_site_search(monkeypatch, tries, judge)
+    best, cost, _ = search._controller_round(plan)
+    assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
+    assert list(cost) == [2.0] * _FakeJudge.n
+    # the start and three tries in the first batch; the sheet's again, and the sweep's
+    assert judge.batches == 2 and judge.evaluations == 6 * _FakeJudge.n
+    assert same not in judge.seen

@@ -11,15 +11,15 @@ Each round (coordinate descent over the discrete choices):
    collision's or escape's own cell counts double); for the worst ones, each untried
    alternative list is run on exactly the scenarios that visited the site (the others
    cannot change, see `verify.design.evaluate`), all in one batch;
-3. every site's best improving alternative is applied; when the improvements together do
-   worse than the best one alone (two changed sites seen by the same boats), only that
-   one is kept.
+3. every site's best improving alternative is applied; the improvements together and
+   the best one alone run side by side (two changed sites seen by the same boats may
+   undo each other), and the better of the two is kept.
 
 Before the heading rounds, once, a few settings of the sail's trim range, the course
 check, the rudder and the site margins (each site's own: the widest its headings allow,
 `verify.design.layout.Margins`, up to a cap) are tried on every training scenario
 (``CONTROLLER_TRIES``: on the paper's model they change the failures more than any one
-site does). After them, a
+site does), several side by side in one batch. After them, a
 site whose failures no alternative list removes is split: a new site goes where its
 boats failed, with its own candidate lists (``allow_split``). The search stops at its
 deadline (it starts no round that a round as long as the last would carry past it) or
@@ -39,14 +39,15 @@ from verify.design.evaluate import Judge, heading_table
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
-    # In the order of their worth on Brest-sized missions, whose 15 minutes fit about
-    # five tries: from the default controller, the sweep's early end and a tighter
-    # mainsheet minimum took a Brest design's score from 6.7 to 0.46 (the wind's
-    # estimate, tried with them, was not kept there); then the margins (on the shipped
-    # Brest mission, 512 scenarios: 62.9 % arrival and 0.6 % collisions with 40 m
-    # everywhere, 88.5 % and 1.6 % with each site's own margin up to 400 m), which the
-    # old order (margins sixth) never reached, and which, tried first from the default
-    # controller (boats in irons, collisions), looked worse than 40 m everywhere.
+    # In the order of their worth on Brest-sized missions (run five side by side, so the
+    # first batches count most where the budget is short): from the default controller,
+    # the sweep's early end and a tighter mainsheet minimum took a Brest design's score
+    # from 6.7 to 0.46 (the wind's estimate, tried with them, was not kept there); then
+    # the margins (on the shipped Brest mission, 512 scenarios: 62.9 % arrival and 0.6 %
+    # collisions with 40 m everywhere, 88.5 % and 1.6 % with each site's own margin up to
+    # 400 m), which the old order (margins sixth) never reached, and which, tried first
+    # from the default controller (boats in irons, collisions), looked worse than 40 m
+    # everywhere.
     {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
     {"sheet_min": math.radians(25.0)},
     {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
@@ -221,12 +222,27 @@ class Search:
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
 
     def evaluate(self, plan: Plan):
+        """(cost [n], per-lane results) of ``plan`` on every training scenario."""
+        return self.evaluate_side_by_side([plan])[0]
+
+    def evaluate_side_by_side(self, plans: list[Plan]):
+        """`evaluate` of several plans of the same reference points, in one batch: an
+        evaluation lasts as long as its slowest boat, and its last hours run few lanes,
+        so several plans cost little more than one (Brest, 96 training scenarios: one
+        controller try 128 to 138 s, four side by side 192 s)."""
         from verify.design.mission_file import compiled
 
-        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)
+        self.judge.cm = compiled(self.judge.cm, _sites(plans[0]), None)
         n = self.judge.n
-        res = self.judge.run([plan.table()] * n, np.arange(n), [plan.controller] * n)
-        return self.judge.lane_cost(res), res
+        tables = [t for p in plans for t in [p.table()] * n]
+        controller = [c for p in plans for c in [p.controller] * n]
+        res = self.judge.run(tables, np.tile(np.arange(n), len(plans)), controller)
+        cost = self.judge.lane_cost(res)
+        part = lambda a, k: a[k * n : (k + 1) * n]  # noqa: E731
+        return [
+            (part(cost, k), {name: part(a, k) for name, a in res.items()})
+            for k in range(len(plans))
+        ]
 
     def _say(self, phase: str, plan: Plan, cost, note: str = ""):
         left = max(0.0, self.deadline - time.monotonic())
@@ -259,10 +275,11 @@ class Search:
         return out
 
     def run(self, plan: Plan) -> Plan:
-        cost, res = self.evaluate(plan)
-        self._say("start", plan, cost)
         if self.tune_controller:
-            plan, cost, res = self._controller_round(plan, cost, res)
+            plan, cost, res = self._controller_round(plan)
+        else:
+            cost, res = self.evaluate(plan)
+            self._say("start", plan, cost)
         tried: dict[int, set] = {}
         while self.time_left():
             plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
@@ -344,16 +361,17 @@ class Search:
         if not best:
             self._say("headings", plan, cost, f"{len(jobs)} alternatives, none better")
             return plan, cost, res, True
-        old_total = float(cost.sum())
-        trial = plan_copy(plan)
+        together = plan_copy(plan)
         for i, (_, k) in best.items():
-            trial.choice[i] = k
-        t_cost, t_res = self.evaluate(trial)
-        single_i, (single_delta, single_k) = min(best.items(), key=lambda kv: kv[1][0])
-        if len(best) > 1 and t_cost.sum() > old_total + single_delta + 1e-9:
-            trial = plan_copy(plan)
-            trial.choice[single_i] = single_k
-            t_cost, t_res = self.evaluate(trial)
+            together.choice[i] = k
+        trials = [together]
+        if len(best) > 1:  # two changed sites seen by the same boats may undo each other
+            single_i, (_, single_k) = min(best.items(), key=lambda kv: kv[1][0])
+            trials.append(plan_copy(plan))
+            trials[1].choice[single_i] = single_k
+        outs = self.evaluate_side_by_side(trials)
+        k = int(np.argmin([c.sum() for c, _ in outs]))  # a tie: together
+        trial, (t_cost, t_res) = trials[k], outs[k]
         changed = [int(i) for i in np.nonzero(trial.choice != plan.choice)[0]]
         for i in changed:  # sites seen by the same boats: their alternatives may help now
             seen = visited[:, i]
@@ -363,38 +381,70 @@ class Search:
         self._say("headings", trial, t_cost, f"changed {len(changed)} site(s)")
         return trial, t_cost, t_res, True
 
-    def _controller_round(self, plan: Plan, cost, res):
-        """Each setting of CONTROLLER_TRIES on top of the best so far (coordinate
-        descent), on every training scenario; kept when it lowers the total cost. A
-        ``margin_cap`` try gives every site its own margin, the widest its headings
-        allow (`layout.Margins`) up to the cap."""
-        n = self.judge.n
-        best_cost, best = float(cost.sum()), plan
-        for extra in CONTROLLER_TRIES:
-            if not self.time_left():
+    def _controller_round(self, plan: Plan):
+        """The settings of CONTROLLER_TRIES, each on top of the best so far (coordinate
+        descent), on every training scenario, several side by side in one batch (see
+        `evaluate_side_by_side`; the first batch also evaluates the plan as it came).
+        Of a batch, the try that lowers the total cost most is kept; the others that
+        lowered it are tried again, on top of it, in the next batch; the rest are
+        dropped. A ``margin_cap`` try gives every site its own margin, the widest its
+        headings allow (`layout.Margins`) up to the cap. Returns (plan, cost, results)."""
+        per_batch = max(1, MAX_LANES // self.judge.n)
+        queue = list(CONTROLLER_TRIES)
+        best, out = plan, None
+        while queue and (out is None or self.time_left()):
+            batch = []
+            while queue and len(batch) + (out is None) < per_batch:
+                extra = queue.pop(0)
+                if not self._moot(best, extra):
+                    batch.append(extra)
+            if not batch and out is not None:
                 break
-            if best.margin_cap is not None and set(extra) == {"site_margin"}:
-                continue  # every site has a margin of its own
-            trial = plan_copy(best)
-            trial.controller = {**best.controller, **extra}
-            if "margin_cap" in extra:
-                del trial.controller["margin_cap"]
-                trial.margin_cap = extra["margin_cap"]
-                trial.geometry = self.sailor.geometry(plan.points)
-            setting = [trial.controller] * n
-            out = self._timed(self.judge.run, [trial.table()] * n, np.arange(n), setting)
-            c = float(self.judge.lane_cost(out).sum())
-            if c < best_cost - 1e-9:
-                best_cost, best = c, trial
+            trials = [self._with_setting(best, extra) for extra in batch]
+            if out is None:
+                start, *outs = self._timed(self.evaluate_side_by_side, [plan, *trials])
+                self._say("start", plan, start[0])
+                out = start
+            else:
+                outs = self._timed(self.evaluate_side_by_side, trials)
+            totals = np.array([c.sum() for c, _ in outs])
+            better = [
+                k for k in np.argsort(totals, kind="stable") if totals[k] < out[0].sum() - 1e-9
+            ]
+            if better:
+                best, out = trials[better[0]], outs[better[0]]
+                queue = [batch[k] for k in better[1:]] + queue
+            kept = f"kept {_setting(batch[better[0]])}" if better else "none better"
+            self._say("controller", best, out[0], f"tried {len(batch)} side by side, {kept}")
         if best is plan:
-            self._say("controller", plan, cost, "kept the controller's settings")
-            return plan, cost, res
-        t_cost, t_res = self.evaluate(best)
+            self._say("controller", plan, out[0], "kept the controller's settings")
+            return plan, *out
         note = f"set {_readable(best.controller)}"
         if best.margin_cap is not None:
             note += f"; own site margins up to {best.margin_cap:g} m"
-        self._say("controller", best, t_cost, note)
-        return best, t_cost, t_res
+        self._say("controller", best, out[0], note)
+        return best, *out
+
+    def _moot(self, plan: Plan, extra: dict) -> bool:
+        """Whether one of CONTROLLER_TRIES would change nothing: the plan (or the input
+        mission's controller) has it already, or it is a site margin for all where every
+        site has its own."""
+        if plan.margin_cap is not None and set(extra) == {"site_margin"}:
+            return True
+        mission = getattr(self.judge.cm, "mission", None)
+        now = {} if mission is None else mission.controller._asdict()
+        now = {**now, **plan.controller, "margin_cap": plan.margin_cap}
+        return all(now.get(k) is not None and math.isclose(now[k], v) for k, v in extra.items())
+
+    def _with_setting(self, plan: Plan, extra: dict) -> Plan:
+        """A copy of ``plan`` with one of CONTROLLER_TRIES on top."""
+        trial = plan_copy(plan)
+        trial.controller = {**plan.controller, **extra}
+        if "margin_cap" in extra:
+            del trial.controller["margin_cap"]
+            trial.margin_cap = extra["margin_cap"]
+            trial.geometry = self.sailor.geometry(plan.points)
+        return trial
 
     def _split(self, plan: Plan, cost, res):
         """A new site where the failures of the worst site whose alternatives are all
@@ -443,6 +493,13 @@ def _readable(controller: dict) -> str:
     from verify.design.mission_file import controller_keys
 
     return ", ".join(f"{k} = {v:g}" for k, v in controller_keys(controller).items())
+
+
+def _setting(extra: dict) -> str:
+    """One of CONTROLLER_TRIES, for the progress line."""
+    if "margin_cap" in extra:
+        return f"own site margins up to {extra['margin_cap']:g} m"
+    return _readable(extra)
 
 
 def plan_copy(p: Plan) -> Plan:
