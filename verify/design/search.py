@@ -419,10 +419,10 @@ class Search:
         if best is plan:
             self._say("controller", plan, out[0], "kept the controller's settings")
             return plan, *out
-        note = f"set {_readable(best.controller)}"
+        chosen = [_readable(best.controller)] if best.controller != plan.controller else []
         if best.margin_cap is not None:
-            note += f"; own site margins up to {best.margin_cap:g} m"
-        self._say("controller", best, out[0], note)
+            chosen.append(f"own site margins up to {best.margin_cap:g} m")
+        self._say("controller", best, out[0], "set " + "; ".join(chosen))
         return best, *out
 
     def _moot(self, plan: Plan, extra: dict) -> bool:
