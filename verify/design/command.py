@@ -229,6 +229,11 @@ def design(
         "first sailable heading makes the most good toward the target from all over the cell",
         "without reaching land (12 deg of steering error allowed), then chosen by the engine.",
     ]
+    if given_names is not None:
+        header.append(
+            f"Starting point: the input mission's {len(given_names)} sites, their headings and "
+            f"its [controller]; {len(plan.points) - len(given_names)} sites added."
+        )
     _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
     result, _ = _validate(out, log, quiet)
     report = _report_head("design", campaign, search_seed, budget_minutes, spent, judge, search)
