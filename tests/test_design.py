@@ -270,6 +270,26 @@ def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_no
     assert w[0] < worth.max()
 
 
+def test_a_list_with_a_sailable_heading_in_every_wind_comes_first():
+    """The paper's headings are "spread wider than the no-go angle": a list whose
+    headings all lie within one no-go zone's width leaves a boat in irons in a wind
+    between them, though by worth it may be the best (here, headings 60 to 120 are worth
+    far more than any other, as in a cove open to one side: a list of them loses only
+    the wind from 90, where it has no sailable heading)."""
+    import numpy as np
+
+    from verify.design.layout import HEADING_STEP_DEG, best_lists
+
+    h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    hs, _ = _scores(worth=np.where((h >= 60.0) & (h <= 120.0), 1.0, -20.0))
+    lists, _ = best_lists(hs, n=6)
+    index = (lists / HEADING_STEP_DEG).astype(int)
+    assert all(hs.sailable[row].any(axis=0).all() for row in index)
+    # by worth alone a list that leaves a wind without a sailable heading came first
+    every, worth = _every_list(hs)
+    assert not hs.sailable[every[np.argmax(worth)]].any(axis=0).all()
+
+
 class _FakeJudge:
     """The search's judge without the engine: a lane's cost is ``cost_of(its controller
     settings)``; every batch takes ``delay`` seconds, however many lanes it has."""

@@ -237,8 +237,12 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     ``min_gap_deg`` apart, that steer differently: ([n, length] compass bearings, [n]
     worths), best first.
 
-    Lists whose every heading is safe from nearly all of the cell (`SAFE_LISTED`) come
-    first, best first: a boat can end on any heading of its list (the course check moves
+    Lists with a sailable heading in every wind of the grid come first (the paper's
+    headings "spread wider than the no-go angle"): a list's worth loses only the few
+    winds it leaves without one, where a boat would lie in irons for good (a Brest design
+    listed [40, 10, 70] in open water, which the audit failed). Among them, lists whose
+    every heading is safe from nearly all of the cell (`SAFE_LISTED`) come first, best
+    first: a boat can end on any heading of its list (the course check moves
     it on whenever one does not make way), while a list's worth counts each heading only
     in the winds where it is the first sailable one, so a third heading that sails onto
     the shore from half of the cell would cost it little (on the Brest mission designed
@@ -258,7 +262,8 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
         idx = _spread_lists(np.arange(h), h, length, min_gap_deg)
     w = list_worth(hs, idx)
     safe = hs.safe[idx].min(axis=1) >= SAFE_LISTED
-    order = np.lexsort((-w, ~safe))  # the all-safe lists first, each part best first
+    covers = hs.sailable[idx].any(axis=1).all(axis=1)  # a sailable heading in every wind
+    order = np.lexsort((-w, ~safe, ~covers))  # covering, then all-safe first; best first
     idx, w = idx[order], w[order]
     top, kept = [], []  # indices of the lists kept, and what they steer ([W] each)
     # in blocks, best first: the lists kept are near the top, and a site has tens of
