@@ -240,7 +240,7 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     Lists with a sailable heading in every wind of the grid come first (the paper's
     headings "spread wider than the no-go angle"): a list's worth loses only the few
     winds it leaves without one, where a boat would lie in irons for good (a Brest design
-    listed [40, 10, 70] in open water, which the audit failed). Among them, lists whose
+    listed [40, 10, 70] in a cove open to the NE, which the audit failed). Among them, lists whose
     every heading is safe from nearly all of the cell (`SAFE_LISTED`) come first, best
     first: a boat can end on any heading of its list (the course check moves
     it on whenever one does not make way), while a list's worth counts each heading only
