@@ -421,7 +421,7 @@ class Search:
             return plan, *out
         chosen = [_readable(best.controller)] if best.controller != plan.controller else []
         if best.margin_cap is not None:
-            chosen.append(f"own site margins up to {best.margin_cap:g} m")
+            chosen.append(_setting({"margin_cap": best.margin_cap}))
         self._say("controller", best, out[0], "set " + "; ".join(chosen))
         return best, *out
 
