@@ -290,6 +290,35 @@ def test_a_list_with_a_sailable_heading_in_every_wind_comes_first():
     assert not hs.sailable[every[np.argmax(worth)]].any(axis=0).all()
 
 
+def test_design_chooses_anew_a_kept_list_that_leaves_a_wind_without_a_sailable_heading(
+    tmp_path,
+):
+    """An input mission's lists are design's starting point, except one the audit fails:
+    headings 40, 60 and 80 all lie within 30 deg of a wind from 50 to 70 (the shipped
+    Brest mission kept a list like that, [40, 10, 70], from a design made before lists
+    covering every wind came first)."""
+    import numpy as np
+
+    from verify.design.command import input_lists
+    from verify.design.layout import unsailable_winds
+    from verify.missions.mission import load_mission
+
+    assert unsailable_winds([40.0, 60.0, 80.0], 30.0).tolist() == list(range(50, 71))
+    assert unsailable_winds([0.0, 120.0, 240.0], 30.0).size == 0
+    text = (FIXTURE / "mission.toml").read_text()
+    (tmp_path / "mission.toml").write_text(
+        text.replace(GOOD, GOOD.replace("330.0, 0.0", "60.0, 80.0"))
+    )
+    (tmp_path / "island.geojson").write_text((FIXTURE / "island.geojson").read_text())
+    m = load_mission(tmp_path / "mission.toml")
+    lists, replaced = input_lists(m, 30.0)
+    names = [s.name for s in m.sites]
+    assert [names[k] for k in replaced] == ["D22"]
+    assert lists[names.index("D22")] is None
+    kept = [np.asarray(s.headings_deg).tolist() for s in m.sites]
+    assert all(a == b for a, b in zip(lists, kept, strict=True) if a is not None)
+
+
 class _FakeJudge:
     """The search's judge without the engine: a lane's cost is ``cost_of(its controller
     settings)``; every batch takes ``delay`` seconds, however many lanes it has."""

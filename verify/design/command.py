@@ -176,6 +176,18 @@ def _off(cluster):
         shutdown(cluster)
 
 
+def input_lists(mission, no_go_deg: float):
+    """The heading lists (compass deg) of the input mission's sites that `design` keeps,
+    None for those it chooses anew, and the indices of those: a list that leaves a wind
+    with no heading more than ``no_go_deg`` off it (the audit fails it; a boat there lies
+    in irons for good) is chosen anew."""
+    from verify.design.layout import unsailable_winds
+
+    lists = [list(s.headings_deg) for s in mission.sites]
+    replaced = [k for k, own in enumerate(lists) if unsailable_winds(own, no_go_deg).size]
+    return [None if k in replaced else own for k, own in enumerate(lists)], replaced
+
+
 def design(
     campaign_path,
     out,
@@ -197,9 +209,10 @@ def design(
     points, spacing = default_spacing(sailor, campaign, MAX_SITES)
     given_names = None
     given_lists = None
+    replaced = []
     if m.sites:  # the input's sites are the starting point: kept, the new ones added
         given_names = [s.name for s in m.sites]
-        given_lists = [list(s.headings_deg) for s in m.sites]
+        given_lists, replaced = input_lists(m, sailor.no_go_deg)
         mine = np.array([s.point for s in m.sites], float)
         far = [p for p in points if np.min(np.hypot(*(mine - p).T)) > 0.5 * spacing]
         points = np.vstack([mine, np.array(far).reshape(-1, 2)])
@@ -234,6 +247,12 @@ def design(
             f"Starting point: the input mission's {len(given_names)} sites, their headings and "
             f"its [controller]; {len(plan.points) - len(given_names)} sites added."
         )
+        if replaced:
+            header.append(
+                "Headings chosen anew for "
+                + ", ".join(given_names[k] for k in replaced)
+                + ": the input's left a wind without a sailable heading."
+            )
     _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
     result, _ = _validate(out, log, quiet)
     report = _report_head("design", campaign, search_seed, budget_minutes, spent, judge, search)

@@ -221,6 +221,15 @@ def heading_scores(cm, i, points, owner, clear: Field, to_target: Field, no_go_d
     return HeadingScores(headings, safe, progress, sailable, worth)
 
 
+def unsailable_winds(headings_deg, no_go_deg: float, step_deg: float = 1.0) -> np.ndarray:
+    """The winds (compass deg they come from, on a ``step_deg`` grid) for which no heading
+    of the list (compass deg) is more than ``no_go_deg`` off the wind: the audit's test
+    (`verify.analysis.audit`), where a boat of that cell lies in irons for good."""
+    winds = np.arange(0.0, 360.0, step_deg)
+    off = np.abs(bearing_offset(np.asarray(headings_deg, float)[:, None], winds[None, :]))
+    return winds[~(off > no_go_deg).any(axis=0)]
+
+
 def list_worth(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
     """Mean worth over the wind grid of ordered heading lists ([T, L] indices into the
     candidates): for each wind, the worth of the first sailable heading of the list,
