@@ -319,6 +319,28 @@ def test_design_chooses_anew_a_kept_list_that_leaves_a_wind_without_a_sailable_h
     assert all(a == b for a, b in zip(lists, kept, strict=True) if a is not None)
 
 
+def test_a_kept_site_keeps_the_reason_its_mission_file_gave_it(tmp_path):
+    """A second design keeps the first one's sites: their comments (why each is there)
+    carry over, once, rather than all turning into "kept from the input mission"."""
+    from verify.design.mission_file import kept_reasons
+
+    text = (FIXTURE / "mission.toml").read_text()
+    text = text.replace("# 242 m (shore-weighted) from the target\n", "")
+    text = text.replace(
+        "# 522 m (shore-weighted)", "# kept from the input mission: 522 m (shore-weighted)"
+    )
+    (tmp_path / "mission.toml").write_text(text)
+    why = kept_reasons(tmp_path / "mission.toml", ["D2", "D1", "D3", "D4", "nowhere"])
+    assert why == [
+        "kept from the input mission: 102 m (shore-weighted) from the target",
+        "kept from the input mission: at the target: its cell sends boats that miss the "
+        "circle back",
+        "kept from the input mission",
+        "kept from the input mission: 522 m (shore-weighted) from the target",
+        "kept from the input mission",
+    ]
+
+
 class _FakeJudge:
     """The search's judge without the engine: a lane's cost is ``cost_of(its controller
     settings)``; every batch takes ``delay`` seconds, however many lanes it has."""

@@ -200,6 +200,7 @@ def design(
 ):
     """`sailverify design`: returns (exit code, design.json as a dict); ``cluster``: a Ray
     address on which the search's candidates are evaluated."""
+    from verify.design.mission_file import kept_reasons
     from verify.design.search import Search, default_spacing, new_plan
 
     t0 = time.monotonic()
@@ -222,7 +223,10 @@ def design(
         f"{sailor.route_length() / 1000:.1f} km shore-weighted), training on "
         f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
     )
-    plan = new_plan(sailor, points, given_lists)
+    why = None
+    if given_names is not None:
+        why = kept_reasons(m.path, given_names) + [None] * (len(points) - len(given_names))
+    plan = new_plan(sailor, points, given_lists, given_why=why)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
@@ -266,6 +270,7 @@ def design(
 def _repair_search(search, sailor, probe, points, given, names, m, log):
     """Which sites are kept (entered by the training boats, no failure), then the search
     from there: (plan, kept, failed)."""
+    from verify.design.mission_file import kept_reasons
     from verify.design.search import new_plan
 
     cost, res = search.evaluate(probe)
@@ -281,7 +286,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         f"{int((~entered).sum())} were never entered; failures in "
         + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
-    plan = new_plan(sailor, points, given, fixed)
+    plan = new_plan(sailor, points, given, fixed, given_why=kept_reasons(m.path, names))
     # headings first; splitting only once no heading change helps (Search.run's order)
     return search.run(plan), fixed, failed
 

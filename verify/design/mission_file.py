@@ -142,6 +142,30 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
         tmp.write_text("\n".join(lines))
 
 
+KEPT = "kept from the input mission"
+
+
+def kept_reasons(path: Path, names: list[str]) -> list[str]:
+    """Why each of a mission file's sites (by name, in ``names``' order) is in a design
+    that keeps it: "kept from the input mission", with the comment written just above
+    its ``[[sites]]`` table in the file (the reason a design gave it), when it has one."""
+    import re
+
+    above, pending, comments = [], None, {}
+    for line in path.read_text().splitlines():
+        t = line.strip()
+        if t == "[[sites]]":
+            pending, above = " ".join(above), []
+        elif pending is not None and (m := re.match(r'name\s*=\s*"([^"]*)"', t)):
+            comments[m.group(1)], pending = pending, None
+        elif t.startswith("#"):
+            above.append(t.lstrip("#").strip())
+        else:
+            above = []
+    why = [comments.get(n, "") for n in names]
+    return [w if w.startswith(KEPT) else f"{KEPT}: {w}" if w else KEPT for w in why]
+
+
 def _copy_land(land: Path, folder: Path) -> None:
     """Copy the land file ``land`` into ``folder`` (atomically) by its bare name, unless it
     is already there."""

@@ -182,16 +182,19 @@ def default_spacing(sailor: Sailor, campaign, max_sites: int) -> tuple[np.ndarra
         spacing *= 1.2
 
 
-def new_plan(sailor: Sailor, points, given=None, fixed=None) -> Plan:
+def new_plan(sailor: Sailor, points, given=None, fixed=None, given_why=None) -> Plan:
     """A plan over ``points``; ``given`` heading lists (per site, or None) come first
-    among the options of their sites (the mission's own, for repair)."""
+    among the options of their sites (the mission's own, for repair); ``given_why``: the
+    mission file's comment line for each site with a given list."""
+    from verify.design.mission_file import KEPT
+
     options = sailor.options(points)
     why = []
     m = sailor.cm.mission
     for i, p in enumerate(points):
         if given is not None and given[i] is not None:
             options[i] = [list(given[i])] + [o for o in options[i] if o != list(given[i])]
-            why.append("kept from the input mission")
+            why.append(KEPT if given_why is None else given_why[i])
         elif math.dist(p, m.target) < 1e-6:
             why.append("at the target: its cell sends boats that miss the circle back")
         else:
