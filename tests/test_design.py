@@ -294,9 +294,9 @@ def test_design_chooses_anew_a_kept_list_that_leaves_a_wind_without_a_sailable_h
     tmp_path,
 ):
     """An input mission's lists are design's starting point, except one the audit fails:
-    headings 40, 60 and 80 all lie within 30 deg of a wind from 50 to 70 (the shipped
-    Brest mission kept a list like that, [40, 10, 70], from a design made before lists
-    covering every wind came first)."""
+    headings 40, 60 and 80 all lie within 30 deg of a wind from 50 to 70 (the Brest
+    mission shipped until 2026-12-18 kept a list like that, [40, 10, 70], from a design
+    made before lists covering every wind came first)."""
     import numpy as np
 
     from verify.design.command import input_lists
