@@ -68,6 +68,7 @@ def table(twa_deg: float, horizon_s: float) -> list[dict]:
     """One row per wind speed, sheet and way round."""
     p, cp = BoatParams(), ControllerParams()
     twa = deg_to_rad(twa_deg)
+    run = jax.jit(manoeuvre, static_argnums=(5, 6, 7))
     rows = []
     for a in SPEEDS:
         v0 = steady_state(twa, a, p).speed
@@ -77,7 +78,6 @@ def table(twa_deg: float, horizon_s: float) -> list[dict]:
         sheet = jnp.asarray([deg_to_rad(s) for s, _ in grid])
         way = jnp.asarray([w for _, w in grid])
         full = jnp.full(len(grid), 1.0)
-        run = jax.jit(manoeuvre, static_argnums=(5, 6, 7))
         out = run(a * full, sheet, v0 * full, twa * full, way, int(horizon_s / DT), p, cp)
         for (s, w), d, ti, lo in zip(grid, *(np.asarray(o) for o in out), strict=True):
             rows.append(dict(a=a, sheet=s, tack=w, done=bool(d), t=float(ti), lost=float(lo)))

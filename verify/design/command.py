@@ -223,9 +223,7 @@ def design(
         f"{sailor.route_length() / 1000:.1f} km shore-weighted), training on "
         f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
     )
-    why = None
-    if given_names is not None:
-        why = kept_reasons(m.path, given_names) + [None] * (len(points) - len(given_names))
+    why = None if given_names is None else kept_reasons(m.path, given_names)
     plan = new_plan(sailor, points, given_lists, given_why=why)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes

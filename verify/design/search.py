@@ -185,7 +185,8 @@ def default_spacing(sailor: Sailor, campaign, max_sites: int) -> tuple[np.ndarra
 def new_plan(sailor: Sailor, points, given=None, fixed=None, given_why=None) -> Plan:
     """A plan over ``points``; ``given`` heading lists (per site, or None) come first
     among the options of their sites (the mission's own, for repair); ``given_why``: the
-    mission file's comment line for each site with a given list."""
+    mission file's comment line for each site with a given list (the given sites come
+    first)."""
     from verify.design.mission_file import KEPT
 
     options = sailor.options(points)
