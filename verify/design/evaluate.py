@@ -22,10 +22,22 @@ import numpy as np
 
 from model.angles import bearing_to_math
 
-# score of one scenario: what a failure costs (a collision or leaving the area is far
-# worse than arriving late), plus a small term for the time taken over the ideal time
-COST = {"reached": 0.0, "timeout": 1.0, "collision": 20.0, "escaped": 20.0, "numerical": 20.0}
+# score of one scenario: 1 for a boat that does not arrive, more for one that is lost
+# (`collision_weight`), plus a small term for the time taken over the ideal time
+HARD = ("collision", "escaped", "numerical")  # the boat is lost, not only late
 TIME_WEIGHT = 0.02  # per ideal time taken
+
+
+def collision_weight(gate: dict) -> float:
+    """What one collision costs, in missed arrivals: the gate's two counts each in units
+    of what it allows (a missed arrival in ``1 - min_success``, a collision in
+    ``max_collision``), and a collision is a missed arrival too. The default gate (95 %,
+    1 %): 6. (A fixed 20 before: searches traded many arrivals for one collision the gate
+    could not tell from chance; docs/design.md.) A boat that leaves the area or whose
+    numbers blow up weighs the same: its team has lost it as surely, though the gate
+    counts it against arrival alone."""
+    missed = max(1.0 - gate.get("min_success", 0.95), 1e-3)
+    return 1.0 + missed / max(gate.get("max_collision", 0.01), 1e-4)
 
 
 def heading_table(lists, width: int | None = None):
@@ -60,6 +72,7 @@ class Judge:
         from verify.engine.ideal import Polar, water_route
 
         self.ideal = (water_route(self.cm), Polar(self.cm.mission))
+        self.hard_cost = collision_weight(getattr(self.campaign, "gate", None) or {})
 
     @property
     def n(self) -> int:
@@ -162,8 +175,10 @@ class Judge:
         }
 
     def lane_cost(self, res) -> np.ndarray:
-        """Cost of each lane (see COST, TIME_WEIGHT)."""
-        base = np.array([COST[o] for o in res["outcome"]])
+        """Cost of each lane: 0 arrived, 1 not arrived, `collision_weight` lost, plus
+        TIME_WEIGHT per ideal time an arrival took."""
+        out = np.asarray(res["outcome"])
+        base = np.where(np.isin(out, HARD), self.hard_cost, (out != "reached").astype(float))
         ideal = np.where(np.isfinite(res["ideal_time_s"]), res["ideal_time_s"], np.inf)
         late = np.where(res["outcome"] == "reached", res["end_time_s"] / ideal, 0.0)
         return base + TIME_WEIGHT * np.nan_to_num(late)

@@ -6,7 +6,7 @@ A `Plan` holds the reference points and, for every site, its candidate heading l
 Each round (coordinate descent over the discrete choices):
 
 1. the plan is run on every training scenario (one lane each), which gives every
-   scenario's cost (`verify.design.evaluate.COST`) and the sites it visited;
+   scenario's cost (`verify.design.evaluate.Judge.lane_cost`) and the sites it visited;
 2. the sites are ranked by the cost of the failed scenarios that visited them (a
    collision's or escape's own cell counts double); for the worst ones, each untried
    alternative list is run on exactly the scenarios that visited the site (the others
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from verify.design import layout as L
-from verify.design.evaluate import Judge, heading_table
+from verify.design.evaluate import HARD, Judge, heading_table
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
@@ -317,7 +317,7 @@ class Search:
         from verify.missions.mission import nearest_site
 
         end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
-        hard = np.isin(res["outcome"], ["collision", "escaped", "numerical"])
+        hard = np.isin(res["outcome"], HARD)
         np.add.at(blame, end[hard], cost[hard])
         blame[plan.fixed] = 0.0
         return blame
