@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-from verify.engine.results import read_scenarios
+from verify.engine.results import outcome_counts
 
 
 def outcome_lines(folder, manifest) -> list[str]:
     """Outcomes with counts and rates, and the engine's throughput."""
-    df = read_scenarios(folder, columns=["outcome"])
-    n = len(df)
+    counts, n = outcome_counts(folder)
     lines = [f"{manifest['campaign']['name']}: {n} scenarios in {folder}"]
-    counts = df["outcome"].value_counts()
     for outcome in manifest["outcomes"]:
         k = int(counts.get(outcome, 0))
         lines.append(f"  {outcome:<10} {k:>7}  {100.0 * k / max(n, 1):6.2f} %")

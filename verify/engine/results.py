@@ -356,6 +356,27 @@ def read_scenarios(folder, columns=None):
     return df.sort_values("scenario_id", ignore_index=True)
 
 
+def scenario_parts(folder, columns):
+    """The scenario rows of a results folder a part (a chunk) at a time, as pandas
+    DataFrames of ``columns``: what a pass over every row needs without holding them all
+    (the run's own summary of a million scenarios: 0.5 GB more as one table)."""
+    import pyarrow.parquet as pq
+
+    for part in sorted((Path(folder) / SCENARIOS).glob("part-*.parquet")):
+        yield pq.read_table(part, columns=list(columns)).to_pandas()
+
+
+def outcome_counts(folder) -> tuple[dict, int]:
+    """({outcome: count}, scenarios) of a results folder, a part at a time."""
+    counts: dict[str, int] = {}
+    n = 0
+    for part in scenario_parts(folder, ["outcome"]):
+        for o, k in part["outcome"].value_counts().items():
+            counts[o] = counts.get(o, 0) + int(k)
+        n += len(part)
+    return counts, n
+
+
 def read_tracks(folder, scenario_ids=None, columns=None):
     """Track samples of a results folder (of ``scenario_ids`` only, and only ``columns``,
     when given) as one pandas DataFrame."""

@@ -215,7 +215,9 @@ def _run_locked(
         done.add(chunk)
         manifest["chunks"]["done"] = sorted(done)
         if look is not None:
-            manifest["sequential"] = look.add(table.column("outcome").to_pylist())
+            outcomes = table.column("outcome").to_pandas().value_counts()
+            counts = {o: int(k) for o, k in outcomes.items()}
+            manifest["sequential"] = look.add(counts, table.num_rows)
         R.write_manifest(out, manifest)
         progress.chunk_done(table.num_rows)
         _stop_if_asked()
@@ -354,18 +356,19 @@ class _Looks:
         self.n = 0
         self.state = None
         if done:  # resumed: the chunks already written count
-            self.add(R.read_scenarios(out, columns=["outcome"])["outcome"].tolist())
+            self.add(*R.outcome_counts(out))
 
     @property
     def decided(self) -> bool:
         return self.state is not None and self.state["decided"]
 
-    def add(self, outcomes) -> dict:
+    def add(self, counts: dict, n: int) -> dict:
+        """Count ``n`` more scenarios, ``counts`` of them by outcome."""
         from verify.rare.sequential import summary
 
-        for o in outcomes:
-            self.counts[o] = self.counts.get(o, 0) + 1
-        self.n += len(outcomes)
+        for o, k in counts.items():
+            self.counts[o] = self.counts.get(o, 0) + k
+        self.n += n
         alpha = 1.0 - self.confidence
         self.state = summary(self.counts, self.n, self.thresholds, alpha, self.confidence)
         self.state["max_scenarios"] = self.cap
@@ -391,12 +394,13 @@ class _Looks:
 def _warn_short_horizon(out: Path, campaign, log) -> None:
     """Say when the horizon is shorter than 1.5 x the ideal time of some scenarios: their
     timeouts are the campaign's, not the mission's."""
-    t = R.read_scenarios(out, columns=["ideal_time_s", "horizon_s"])
-    short = short_horizons(t)
+    short = n = 0
+    for part in R.scenario_parts(out, ["ideal_time_s", "horizon_s"]):
+        short, n = short + short_horizons(part), n + len(part)
     if short:
         log(
             f"warning: {campaign.path}: horizon_s: the horizon is shorter than "
-            f"{HORIZON_MARGIN:g} x the ideal time of {short} of {len(t)} scenarios "
+            f"{HORIZON_MARGIN:g} x the ideal time of {short} of {n} scenarios "
             "(columns horizon_s, ideal_time_s): no boat could be sure to arrive in time there"
         )
 
