@@ -7,6 +7,7 @@ set for 64 validation scenarios.
 """
 
 import json
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -14,6 +15,7 @@ import pytest
 
 from tests.campaign_files import tiny_campaign
 from tests.clirun import run_cli
+from verify.missions.mission import load_mission
 
 BUDGET = "4"  # minutes
 # design's search, cut by its budget before it has tried every controller setting, can
@@ -83,6 +85,9 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     c = tiny_campaign(tmp_path / "in", EASY)
     text = (FIXTURE / "mission.toml").read_text()
     assert GOOD in text
+    # every site its own margin, the controller's default (so the same boats), which the
+    # kept sites must keep: repair used to drop every margin_m of its input
+    text = re.sub(r"(?m)^(headings_deg = .*)$", r"\1\nmargin_m = 15.0", text)
     (tmp_path / "in" / "mission.toml").write_text(text.replace(GOOD, DEFECT))
     out = tmp_path / "repaired"
     code, stdout, err = run_cli(["repair", c, "--out", out, "--budget-minutes", BUDGET], capsys)
@@ -100,6 +105,9 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     # the sites that were fine are kept as they were
     kept = [name for name, ch in changed.items() if ch == "unchanged"]
     assert len(kept) >= 50
+    sites = {s.name: s for s in load_mission(out / "mission.toml").sites}
+    assert all(sites[name].margin_m == 15.0 for name in kept)
+    assert sites["D22"].margin_m is None  # chosen for headings it no longer has
     # the same fresh seed before and after, never the search's
     b = json.loads((out / "before" / "manifest.json").read_text())["seed"]
     v = json.loads((out / "validation" / "manifest.json").read_text())["seed"]

@@ -224,7 +224,7 @@ def design(
         f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
     )
     why = None if given_names is None else kept_reasons(m.path, given_names)
-    plan = new_plan(sailor, points, given_lists, given_why=why)
+    plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
@@ -265,6 +265,11 @@ def design(
     return (0 if result["pass"] else 1), report
 
 
+def _margins(mission) -> list:
+    """The input mission's own site margins (m, or None), in its sites' order."""
+    return [s.margin_m for s in mission.sites]
+
+
 def _repair_search(search, sailor, probe, points, given, names, m, log):
     """Which sites are kept (entered by the training boats, no failure), then the search
     from there: (plan, kept, failed)."""
@@ -284,7 +289,8 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         f"{int((~entered).sum())} were never entered; failures in "
         + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
-    plan = new_plan(sailor, points, given, fixed, given_why=kept_reasons(m.path, names))
+    why = kept_reasons(m.path, names)
+    plan = new_plan(sailor, points, given, fixed, given_why=why, given_margins=_margins(m))
     # headings first; splitting only once no heading change helps (Search.run's order)
     return search.run(plan), fixed, failed
 
@@ -313,7 +319,7 @@ def repair(
     given = [list(s.headings_deg) for s in m.sites]
     points = np.array([s.point for s in m.sites], float)
     # which sites are ok, from the training scenarios (never the validation's)
-    probe = new_plan(sailor, points, given)
+    probe = new_plan(sailor, points, given, given_margins=_margins(m))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(

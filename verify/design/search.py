@@ -92,15 +92,23 @@ class Plan:
     # of these points), at most this (m); None: the controller's site_margin everywhere
     margin_cap: float | None = None
     geometry: object = None  # `layout.Margins` of ``points`` (with a margin_cap)
+    # [S] the input mission's own margins (m; NaN: none) of the sites whose first option
+    # is the input's list: held while no margin_cap is set and the site keeps that list
+    # (the margin was chosen for it); None: no site has one
+    given_margins: np.ndarray | None = None
 
     def lists(self, choice=None):
         c = self.choice if choice is None else choice
         return [self.options[i][int(k)] for i, k in enumerate(c)]
 
     def margins(self, choice=None):
-        """[S] each site's own margin (m) with the lists of ``choice``, or None."""
+        """[S] each site's own margin (m; NaN: the controller's) with the lists of
+        ``choice``, or None."""
         if self.margin_cap is None:
-            return None
+            if self.given_margins is None:
+                return None
+            c = self.choice if choice is None else choice
+            return np.where(np.asarray(c) == 0, self.given_margins, np.nan)
         floor = float(
             self.controller.get("site_margin", self.geometry.cm.mission.controller.site_margin)
         )
@@ -182,11 +190,14 @@ def default_spacing(sailor: Sailor, campaign, max_sites: int) -> tuple[np.ndarra
         spacing *= 1.2
 
 
-def new_plan(sailor: Sailor, points, given=None, fixed=None, given_why=None) -> Plan:
+def new_plan(
+    sailor: Sailor, points, given=None, fixed=None, given_why=None, given_margins=None
+) -> Plan:
     """A plan over ``points``; ``given`` heading lists (per site, or None) come first
     among the options of their sites (the mission's own, for repair); ``given_why``: the
     mission file's comment line for each site with a given list (the given sites come
-    first)."""
+    first); ``given_margins``: the mission file's ``margin_m`` of the given sites (m, or
+    None; in the same order), kept with their lists."""
     from verify.design.mission_file import KEPT
 
     options = sailor.options(points)
@@ -201,12 +212,17 @@ def new_plan(sailor: Sailor, points, given=None, fixed=None, given_why=None) -> 
         else:
             why.append(f"{sailor.to_target.at(*p):.0f} m (shore-weighted) from the target")
     n = len(points)
+    own = np.full(n, np.nan)
+    for i, mg in enumerate(given_margins or []):
+        if mg is not None and given is not None and given[i] is not None:
+            own[i] = mg
     return Plan(
         np.asarray(points, float),
         options,
         np.zeros(n, int),
         why,
         np.zeros(n, bool) if fixed is None else np.asarray(fixed, bool),
+        given_margins=own if np.isfinite(own).any() else None,
     )
 
 
@@ -486,6 +502,9 @@ class Search:
             trial.choice[i] = 0
             trial.why = list(plan.why) + [f"split from site {i + 1}: its boats failed here"]
             trial.fixed = np.append(plan.fixed, False)
+            if trial.given_margins is not None:  # a margin was chosen for the old cell
+                trial.given_margins = np.append(trial.given_margins, np.nan)
+                trial.given_margins[i] = np.nan
             if trial.margin_cap is not None:  # the cells changed: so do their margins
                 trial.geometry = self.sailor.geometry(points)
             return trial
@@ -516,6 +535,7 @@ def plan_copy(p: Plan) -> Plan:
         dict(p.controller),
         p.margin_cap,
         p.geometry,
+        None if p.given_margins is None else p.given_margins.copy(),
     )
 
 
@@ -541,7 +561,7 @@ def _sites(plan: Plan, names=None):
             tuple(plan.points[i]),
             plan.lists()[i],
             plan.why[i],
-            None if margins is None else float(margins[i]),
+            None if margins is None or not np.isfinite(margins[i]) else float(margins[i]),
         )
         for i in range(len(plan.points))
     ]
