@@ -472,3 +472,33 @@ def test_the_search_cost_prefers_the_candidate_the_gate_passes():
     assert cost[(32, 8)] < cost[(100, 0)]
     fixed = SimpleNamespace(hard_cost=20.0)
     assert Judge.lane_cost(fixed, lanes(32, 8)).sum() > Judge.lane_cost(fixed, lanes(100, 0)).sum()
+
+
+def test_the_search_returns_the_best_plan_it_saw_not_a_worse_split(monkeypatch):
+    """A split is followed by heading rounds that may win its cost back; when they do
+    not, the design must be the best plan evaluated (it used to be the last one: on the
+    lake, three splits took the training cost from 0.506 to 0.557 and stayed there)."""
+    import numpy as np
+
+    from verify.design import search as S
+
+    judge = _FakeJudge(lambda c: 2.0 if c.get("split") else 1.0)  # the split costs more
+    plan, search = _one_site_search(monkeypatch, (), judge)
+    search.tune_controller = False
+
+    def split(p, cost, res):
+        if len(p.points) > 1:
+            return None
+        t = S.plan_copy(p)
+        t.points = np.vstack([p.points, [[1.0, 1.0]]])
+        t.options = [*p.options, [[0.0, 90.0]]]
+        t.choice, t.fixed = np.append(p.choice, 0), np.append(p.fixed, False)
+        t.why = [*p.why, "split"]
+        t.controller = {"split": 1.0}
+        return t
+
+    monkeypatch.setattr(search, "_split", split)
+    monkeypatch.setattr(search, "_heading_round", lambda p, c, r, t: (p, c, r, False))
+    out = search.run(plan)
+    assert judge.batches == 2  # the plan, then the split: both evaluated
+    assert len(out.points) == 1 and out.controller == {}

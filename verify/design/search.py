@@ -295,14 +295,20 @@ class Search:
         return out
 
     def run(self, plan: Plan) -> Plan:
+        """The best plan evaluated (on every training scenario): a split is kept for the
+        rounds after it even when it costs more at first, but the search never returns
+        a plan worse than one it has seen."""
         if self.tune_controller:
             plan, cost, res = self._controller_round(plan)
         else:
             cost, res = self.evaluate(plan)
             self._say("start", plan, cost)
+        best = (cost, plan)
         tried: dict[int, set] = {}
         while self.time_left():
             plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
+            if cost.sum() < best[0].sum() - 1e-9:
+                best = (cost, plan)
             if changed or not self.time_left():
                 continue
             if self.allow_split and len(plan.points) < self.max_sites:
@@ -312,9 +318,13 @@ class Search:
                     cost, res = self.evaluate(plan)
                     tried.clear()
                     self._say("split", plan, cost, "added a site where boats failed")
+                    if cost.sum() < best[0].sum() - 1e-9:
+                        best = (cost, plan)
                     continue
             break
-        return plan
+        if best[1] is not plan:
+            self._say("end", best[1], best[0], "back to the best plan seen")
+        return best[1]
 
     def failed_sites(self, plan: Plan, cost, res) -> np.ndarray:
         """[S] bool: sites that some failed scenario ended in (as the report attributes
