@@ -441,39 +441,6 @@ def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps
     assert same not in judge.seen
 
 
-def test_the_search_cost_prefers_the_candidate_the_gate_passes():
-    """Two candidates on 2,000 scenarios: A misses 100 arrivals, none by a collision
-    (arrival 95.0 %: its lower bound fails the default gate); B misses 40, 8 of them
-    collisions (98.0 % and 0.4 %: both bounds pass). The search's cost must rank B first.
-    With the fixed weight of 20 timeouts per collision it used to, it ranked A first."""
-    from types import SimpleNamespace
-
-    import numpy as np
-
-    from verify.analysis.gate import GATE_DEFAULTS
-    from verify.analysis.stats import clopper_pearson
-    from verify.design.evaluate import Judge, collision_weight
-
-    n = 2000
-
-    def lanes(timeouts, collisions):
-        out = ["timeout"] * timeouts + ["collision"] * collisions
-        out += ["reached"] * (n - len(out))
-        return {"outcome": np.array(out), "end_time_s": np.ones(n), "ideal_time_s": np.ones(n)}
-
-    def passes(timeouts, collisions):
-        low = clopper_pearson(n - timeouts - collisions, n)[0]
-        high = clopper_pearson(collisions, n)[1]
-        return low >= GATE_DEFAULTS["min_success"] and high <= GATE_DEFAULTS["max_collision"]
-
-    assert not passes(100, 0) and passes(32, 8)  # the gate's verdicts, independently
-    judge = SimpleNamespace(hard_cost=collision_weight(GATE_DEFAULTS))
-    cost = {k: Judge.lane_cost(judge, lanes(*k)).sum() for k in [(100, 0), (32, 8)]}
-    assert cost[(32, 8)] < cost[(100, 0)]
-    fixed = SimpleNamespace(hard_cost=20.0)
-    assert Judge.lane_cost(fixed, lanes(32, 8)).sum() > Judge.lane_cost(fixed, lanes(100, 0)).sum()
-
-
 def test_the_search_returns_the_best_plan_it_saw_not_a_worse_split(monkeypatch):
     """A split is followed by heading rounds that may win its cost back; when they do
     not, the design must be the best plan evaluated (it used to be the last one: on the

@@ -22,22 +22,15 @@ import numpy as np
 
 from model.angles import bearing_to_math
 
-# score of one scenario: 1 for a boat that does not arrive, more for one that is lost
-# (`collision_weight`), plus a small term for the time taken over the ideal time
+# score of one scenario: 1 for a boat that does not arrive, HARD_COST for one that is lost,
+# plus a small term for the time taken over the ideal time
 HARD = ("collision", "escaped", "numerical")  # the boat is lost, not only late
+# A collision weighs 20 missed arrivals. The gate's own ratio, 1 + (1 - min_success) /
+# max_collision (6 with the default gate), was tried (2026-12-18) and let a Brest design
+# trade arrivals for collisions that its 96 training scenarios could not resolve: 35
+# collisions against 22 on the validation seed, arrival unchanged (docs/design.md).
+HARD_COST = 20.0
 TIME_WEIGHT = 0.02  # per ideal time taken
-
-
-def collision_weight(gate: dict) -> float:
-    """What one collision costs, in missed arrivals: the gate's two counts each in units
-    of what it allows (a missed arrival in ``1 - min_success``, a collision in
-    ``max_collision``), and a collision is a missed arrival too. The default gate (95 %,
-    1 %): 6. (A fixed 20 before: searches traded many arrivals for one collision the gate
-    could not tell from chance; docs/design.md.) A boat that leaves the area or whose
-    numbers blow up weighs the same: its team has lost it as surely, though the gate
-    counts it against arrival alone."""
-    missed = max(1.0 - gate.get("min_success", 0.95), 1e-3)
-    return 1.0 + missed / max(gate.get("max_collision", 0.01), 1e-4)
 
 
 def heading_table(lists, width: int | None = None):
@@ -72,7 +65,6 @@ class Judge:
         from verify.engine.ideal import Polar, water_route
 
         self.ideal = (water_route(self.cm), Polar(self.cm.mission))
-        self.hard_cost = collision_weight(getattr(self.campaign, "gate", None) or {})
 
     @property
     def n(self) -> int:
@@ -175,10 +167,10 @@ class Judge:
         }
 
     def lane_cost(self, res) -> np.ndarray:
-        """Cost of each lane: 0 arrived, 1 not arrived, `collision_weight` lost, plus
-        TIME_WEIGHT per ideal time an arrival took."""
+        """Cost of each lane: 0 arrived, 1 not arrived, HARD_COST lost, plus TIME_WEIGHT
+        per ideal time an arrival took."""
         out = np.asarray(res["outcome"])
-        base = np.where(np.isin(out, HARD), self.hard_cost, (out != "reached").astype(float))
+        base = np.where(np.isin(out, HARD), HARD_COST, (out != "reached").astype(float))
         ideal = np.where(np.isfinite(res["ideal_time_s"]), res["ideal_time_s"], np.inf)
         late = np.where(res["outcome"] == "reached", res["end_time_s"] / ideal, 0.0)
         return base + TIME_WEIGHT * np.nan_to_num(late)
