@@ -469,3 +469,18 @@ def test_the_search_returns_the_best_plan_it_saw_not_a_worse_split(monkeypatch):
     out = search.run(plan)
     assert judge.batches == 2  # the plan, then the split: both evaluated
     assert len(out.points) == 1 and out.controller == {}
+
+
+def test_a_setting_that_only_speeds_arrivals_a_little_is_not_kept(monkeypatch):
+    """A try whose training cost is lower by the time term alone (0.001 a scenario: no
+    outcome changes) is noise against what the training scenarios cannot show; one that
+    turns a failure into an arrival (1.0 in all) is kept."""
+    tries = ({"rudder_gain": 2.0}, {"sheet_min": 0.5})
+    n = _FakeJudge.n
+
+    def cost_of(c):
+        return 1.0 - 0.001 * (c.get("rudder_gain") == 2.0) - (1.0 / n) * (c.get("sheet_min") == 0.5)
+
+    plan, search = _one_site_search(monkeypatch, tries, _FakeJudge(cost_of))
+    best, _, _ = search._controller_round(plan)
+    assert best.controller == {"sheet_min": 0.5}

@@ -26,9 +26,8 @@ from model.angles import bearing_to_math
 # plus a small term for the time taken over the ideal time
 HARD = ("collision", "escaped", "numerical")  # the boat is lost, not only late
 # A collision weighs 20 missed arrivals. The gate's own ratio, 1 + (1 - min_success) /
-# max_collision (6 with the default gate), was tried (2026-12-18) and let a Brest design
-# trade arrivals for collisions that its 96 training scenarios could not resolve: 35
-# collisions against 22 on the validation seed, arrival unchanged (docs/design.md).
+# max_collision (6 with the default gate), was tried (2026-12-18) and gained nothing
+# measured on Brest or the lake (docs/design.md), so the conservative weight stays.
 HARD_COST = 20.0
 TIME_WEIGHT = 0.02  # per ideal time taken
 

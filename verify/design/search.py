@@ -77,6 +77,13 @@ CONTROLLER_TRIES = (
     {"site_margin": 200.0},
 )
 MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes cost compile time)
+# A change is kept only when it lowers the training cost (summed over the training
+# scenarios) by more than this: half a missed arrival. A gain below it is worth less than
+# any one outcome (arrival times, TIME_WEIGHT), and says nothing of the collisions that 96
+# scenarios cannot show: on Brest, `sheet_min_deg` 25 was kept for such a gain (0.2730 ->
+# 0.2729 a scenario) and doubled the collisions on the validation seed (41 against 22 of
+# 2048, arrival the same).
+MIN_GAIN = 0.5
 ALTERNATIVES = 6  # candidate lists kept per site
 
 
@@ -307,7 +314,7 @@ class Search:
         tried: dict[int, set] = {}
         while self.time_left():
             plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
-            if cost.sum() < best[0].sum() - 1e-9:
+            if cost.sum() < best[0].sum() - MIN_GAIN:
                 best = (cost, plan)
             if changed or not self.time_left():
                 continue
@@ -318,7 +325,7 @@ class Search:
                     cost, res = self.evaluate(plan)
                     tried.clear()
                     self._say("split", plan, cost, "added a site where boats failed")
-                    if cost.sum() < best[0].sum() - 1e-9:
+                    if cost.sum() < best[0].sum() - MIN_GAIN:
                         best = (cost, plan)
                     continue
             break
@@ -386,7 +393,7 @@ class Search:
             delta = float(new_cost[at : at + len(who)].sum() - cost[who].sum())
             at += len(who)
             tried[i].add(k)
-            if delta < -1e-9 and delta < best.get(i, (0.0, -1))[0]:
+            if delta < -MIN_GAIN and delta < best.get(i, (0.0, -1))[0]:
                 best[i] = (delta, k)
         if not best:
             self._say("headings", plan, cost, f"{len(jobs)} alternatives, none better")
@@ -439,7 +446,7 @@ class Search:
                 outs = self._timed(self.evaluate_side_by_side, trials)
             totals = np.array([c.sum() for c, _ in outs])
             better = [
-                k for k in np.argsort(totals, kind="stable") if totals[k] < out[0].sum() - 1e-9
+                k for k in np.argsort(totals, kind="stable") if totals[k] < out[0].sum() - MIN_GAIN
             ]
             if better:
                 best, out = trials[better[0]], outs[better[0]]
