@@ -422,9 +422,9 @@ class Search:
         """The settings of CONTROLLER_TRIES, each on top of the best so far (coordinate
         descent), on every training scenario, several side by side in one batch (see
         `evaluate_side_by_side`; the first batch also evaluates the plan as it came).
-        Of a batch, the try that lowers the total cost most is kept; the others that
-        lowered it are tried again, on top of it, in the next batch; the rest are
-        dropped. A ``margin_cap`` try gives every site its own margin, the widest its
+        Of a batch, the try that lowers the total cost most (by over MIN_GAIN) is kept;
+        the others that lowered it are tried again, on top of it, in the next batch; the
+        rest are dropped. A ``margin_cap`` try gives every site its own margin, the widest its
         headings allow (`layout.Margins`) up to the cap. Returns (plan, cost, results)."""
         per_batch = max(1, MAX_LANES // self.judge.n)
         queue = list(CONTROLLER_TRIES)
