@@ -42,8 +42,7 @@ def make_campaign(work: Path, scenarios: int, horizon_s: float, tracks: str) -> 
     text = (SOURCE / "campaign.toml").read_text()
     text = re.sub(r"(?m)^scenarios = .*$", f"scenarios = {scenarios}", text)
     text = re.sub(r"(?m)^horizon_(factor|max_s) = .*\n", "", text)
-    text = re.sub(r"(?m)^horizon_s = .*$", f"horizon_s = {horizon_s}\ntracks = {tracks!r}", text)
-    text = text.replace("'", '"')
+    text = re.sub(r"(?m)^horizon_s = .*$", f'horizon_s = {horizon_s}\ntracks = "{tracks}"', text)
     path = work / "campaign.toml"
     path.write_text(text)
     return path

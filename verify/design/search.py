@@ -314,21 +314,18 @@ class Search:
         tried: dict[int, set] = {}
         while self.time_left():
             plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
+            if not changed and self.time_left():  # no heading left to try: split, or stop
+                split = None
+                if self.allow_split and len(plan.points) < self.max_sites:
+                    split = self._split(plan, cost, res)
+                if split is None:
+                    break
+                plan = split
+                cost, res = self.evaluate(plan)
+                tried.clear()
+                self._say("split", plan, cost, "added a site where boats failed")
             if cost.sum() < best[0].sum() - MIN_GAIN:
                 best = (cost, plan)
-            if changed or not self.time_left():
-                continue
-            if self.allow_split and len(plan.points) < self.max_sites:
-                split = self._split(plan, cost, res)
-                if split is not None:
-                    plan = split
-                    cost, res = self.evaluate(plan)
-                    tried.clear()
-                    self._say("split", plan, cost, "added a site where boats failed")
-                    if cost.sum() < best[0].sum() - MIN_GAIN:
-                        best = (cost, plan)
-                    continue
-            break
         if best[1] is not plan:
             self._say("end", best[1], best[0], "back to the best plan seen")
         return best[1]

@@ -32,6 +32,7 @@ import os
 import platform
 import re
 import socket
+from collections import Counter
 from pathlib import Path
 
 import pyarrow as pa
@@ -366,15 +367,12 @@ def scenario_parts(folder, columns):
         yield pq.read_table(part, columns=list(columns)).to_pandas()
 
 
-def outcome_counts(folder) -> tuple[dict, int]:
-    """({outcome: count}, scenarios) of a results folder, a part at a time."""
-    counts: dict[str, int] = {}
-    n = 0
+def outcome_counts(folder) -> Counter:
+    """{outcome: count} of a results folder's scenarios, a part at a time."""
+    counts = Counter()
     for part in scenario_parts(folder, ["outcome"]):
-        for o, k in part["outcome"].value_counts().items():
-            counts[o] = counts.get(o, 0) + int(k)
-        n += len(part)
-    return counts, n
+        counts.update(part["outcome"].tolist())
+    return counts
 
 
 def read_tracks(folder, scenario_ids=None, columns=None):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -215,9 +216,7 @@ def _run_locked(
         done.add(chunk)
         manifest["chunks"]["done"] = sorted(done)
         if look is not None:
-            outcomes = table.column("outcome").to_pandas().value_counts()
-            counts = {o: int(k) for o, k in outcomes.items()}
-            manifest["sequential"] = look.add(counts, table.num_rows)
+            manifest["sequential"] = look.add(Counter(table.column("outcome").to_pylist()))
         R.write_manifest(out, manifest)
         progress.chunk_done(table.num_rows)
         _stop_if_asked()
@@ -356,19 +355,19 @@ class _Looks:
         self.n = 0
         self.state = None
         if done:  # resumed: the chunks already written count
-            self.add(*R.outcome_counts(out))
+            self.add(R.outcome_counts(out))
 
     @property
     def decided(self) -> bool:
         return self.state is not None and self.state["decided"]
 
-    def add(self, counts: dict, n: int) -> dict:
-        """Count ``n`` more scenarios, ``counts`` of them by outcome."""
+    def add(self, counts: dict) -> dict:
+        """Count more scenarios: ``counts`` of them by outcome."""
         from verify.rare.sequential import summary
 
         for o, k in counts.items():
             self.counts[o] = self.counts.get(o, 0) + k
-        self.n += n
+        self.n += sum(counts.values())
         alpha = 1.0 - self.confidence
         self.state = summary(self.counts, self.n, self.thresholds, alpha, self.confidence)
         self.state["max_scenarios"] = self.cap
