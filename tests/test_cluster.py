@@ -142,6 +142,14 @@ def test_design_candidates_score_the_same_on_the_cluster(cluster, tmp_path):
         np.testing.assert_array_equal(here[k], there[k], err_msg=k)
     assert judge.evaluations == 2 * 128
     assert not np.array_equal(here["outcome"][:64], here["outcome"][64:])  # two candidates
+    # the search then trains on a sample of those scenarios (`Judge.focus`): the workers,
+    # which keep their judge, must run the new rows, not the old ones of the same index
+    plain = judge.lane_cost(here)
+    judge.focus(np.arange(63, 31, -1), np.full(32, 2.0))
+    there = judge.run([heading_table(lists)] * 32, np.arange(32))
+    for k in ("outcome", "end_time_s", "end_x_m"):
+        np.testing.assert_array_equal(here[k][63:31:-1], there[k], err_msg=k)
+    np.testing.assert_allclose(judge.lane_cost(there), 2.0 * plain[63:31:-1])
 
 
 def test_a_driver_killed_mid_run_resumes_without_the_cluster(single, tmp_path):

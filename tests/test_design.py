@@ -354,6 +354,7 @@ class _FakeJudge:
     settings)``; every batch takes ``delay`` seconds, however many lanes it has."""
 
     n = 128  # four plans to a batch (MAX_LANES 512)
+    weights = None
 
     def __init__(self, cost_of, delay=0.0):
         from types import SimpleNamespace
@@ -484,3 +485,90 @@ def test_a_setting_that_only_speeds_arrivals_a_little_is_not_kept(monkeypatch):
     plan, search = _one_site_search(monkeypatch, tries, _FakeJudge(cost_of))
     best, _, _ = search._controller_round(plan)
     assert best.controller == {"sheet_min": 0.5}
+
+
+def test_the_focused_training_sample_holds_the_failures_and_stands_for_the_whole_pilot():
+    """The heading rounds train on a stratified sample of a pilot run: every failure while
+    they fit (two thirds of the sample), arrivals for the rest, each row weighted by its
+    stratum's size over the rows drawn from it. Checked against the pilot itself: the
+    weighted sum of any per-scenario cost, averaged over many draws, is the pilot's sum
+    (unbiased whatever plan is judged, not only the one the strata came from), and the
+    weights add up to the pilot's size."""
+    import numpy as np
+
+    from verify.design.evaluate import focused_rows
+
+    rng = np.random.default_rng(0)
+    failed = rng.random(512) < 0.13
+    cost = np.where(failed, 1.0, 0.0) + 0.3 * rng.random(512)  # some plan's costs
+    other = rng.random(512) ** 4 * 20  # another plan's, unrelated to the strata
+    rows, w = focused_rows(failed, 128, np.random.default_rng(1))
+    assert len(rows) == 128 and len(set(rows)) == 128
+    assert set(np.nonzero(failed)[0]) <= set(rows)  # 67 failures: all fit
+    assert np.isclose(w.sum(), 512)
+    for c in (cost, other):
+        draws = []
+        for k in range(400):
+            r, w = focused_rows(failed, 128, np.random.default_rng(k))
+            draws.append(np.sum(c[r] * w))
+        err = np.std(draws) / np.sqrt(len(draws))
+        assert abs(np.mean(draws) - c.sum()) < 4 * err
+    many = rng.random(512) < 0.5  # more failures than fit: two thirds of the sample
+    r, w = focused_rows(many, 128, np.random.default_rng(2))
+    assert many[r].sum() == 85 and np.isclose(w[many[r]].sum(), many.sum())
+    assert np.isclose(w.sum(), 512)
+
+
+class _RowJudge(_FakeJudge):
+    """A judge whose lanes cost ``cost_of(the lane's first heading (rad), its row)``, with
+    the results a heading round reads (every boat visits the one site)."""
+
+    n = 8
+
+    def run(self, tables, scenarios, controller):
+        import numpy as np
+
+        self.evaluations += len(scenarios)
+        self.batches += 1
+        cost = np.array([self.cost_of(t[0][0, 0], r) for t, r in zip(tables, scenarios)])
+        return {
+            "cost": cost,
+            "outcome": np.where(cost >= 1.0, "timeout", "reached"),
+            "time_in_site": np.ones((len(scenarios), 1)),
+            "end_x_m": np.zeros(len(scenarios)),
+            "end_y_m": np.zeros(len(scenarios)),
+        }
+
+
+def test_a_heading_change_that_helps_only_the_boats_it_was_chosen_on_is_not_kept(monkeypatch):
+    """Of the many changes a heading round tries, the best on the training boats is partly
+    luck: on Brest 35 minutes of rounds took the training cost from 0.554 to 0.300 and the
+    validation from 86.8 to 87.0 % arrival. A change is kept only when it also lowers the
+    cost of held-out boats. Here the second list makes the 4 training boats arrive and
+    the 4 held-out ones fail worse: not kept; with held-out boats that it helps too, kept;
+    and without held-out boats (the rule off) all 8 train, and the change, which lowers
+    their cost in all, is kept, as before."""
+    import numpy as np
+
+    from model.angles import bearing_to_math
+
+    second = bearing_to_math(180.0)
+
+    def search_with(held_out_helped):
+        def cost_of(first, row):
+            if not np.isclose(first, second):
+                return 1.0  # the first list: every boat fails
+            return 0.0 if row < 4 or held_out_helped else 1.5
+
+        judge = _RowJudge(cost_of)
+        plan, search = _one_site_search(monkeypatch, (), judge)
+        plan.options = [[[0.0, 90.0], [180.0, 270.0]]]
+        return plan, search
+
+    for held_out, helped, kept in ((True, False, False), (True, True, True), (False, False, True)):
+        plan, search = search_with(helped)
+        search._n_train = 4 if held_out else None
+        cost, res = search.evaluate(plan)
+        assert len(cost) == (4 if held_out else 8)
+        out, *_ = search._heading_round(plan, cost, res, {})
+        assert (out.choice[0] == 1) == kept, (held_out, helped)

@@ -19,7 +19,14 @@ import numpy as np
 
 from verify.errors import COMMAND_LINE, InputError
 
-TRAINING_SCENARIOS = 96  # scenarios the search trains on (a few chunks' worth of lanes)
+TRAINING_SCENARIOS = 96  # scenarios the controller settings are tried on
+# the heading rounds train on a stratified sample (FOCUSED_SCENARIOS: the failures, and
+# arrivals for the rest) of a pilot run of PILOT_SCENARIOS (`Search.focus_on`)
+PILOT_SCENARIOS = 512
+FOCUSED_SCENARIOS = 128
+# a heading change is kept only when it also helps on as many others of the pilot,
+# held out from the choice (`Search._confirmed`)
+HOLDOUT_SCENARIOS = 128
 MAX_SITES = 150
 # training horizons are at most this many ideal times (a fair horizon's own factor when
 # lower): a run lasts as long as its slowest boat, and a boat that needs more is late
@@ -221,13 +228,14 @@ def design(
     log(
         f"design: {m.name}: {len(points)} sites (route spacing {spacing:.0f} m, route "
         f"{sailor.route_length() / 1000:.1f} km shore-weighted), training on "
-        f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}"
+        f"{TRAINING_SCENARIOS} scenarios of seed {search_seed}, then on "
+        f"{FOCUSED_SCENARIOS} of a pilot of {PILOT_SCENARIOS}"
     )
     why = None if given_names is None else kept_reasons(m.path, given_names)
     plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
-    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log)
+    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log, **_FOCUS)
     try:
         plan = search.run(plan)
     finally:
@@ -265,6 +273,13 @@ def design(
     return (0 if result["pass"] else 1), report
 
 
+_FOCUS = {
+    "pilot": PILOT_SCENARIOS,
+    "focused_size": FOCUSED_SCENARIOS,
+    "holdout_size": HOLDOUT_SCENARIOS,
+}
+
+
 def _margins(mission) -> list:
     """The input mission's own site margins (m, or None), in its sites' order."""
     return [s.margin_m for s in mission.sites]
@@ -276,16 +291,16 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
     from verify.design.mission_file import kept_reasons
     from verify.design.search import new_plan
 
-    cost, res = search.evaluate(probe)
+    cost, res = search.focus_on(probe)
     seed = search.judge.campaign.seed
-    # kept: the sites the training boats entered and none failed in (a site nobody
+    # kept: the sites the pilot's boats entered and none failed in (a site nobody
     # entered is untested, not ok)
     entered = np.any(res["time_in_site"] > 0, axis=0)
     fixed = entered & ~search.failed_sites(probe, cost, res)
     failed = search.failed_sites(probe, cost, res)
     log(
         f"repair: {m.name}: of {len(names)} sites, {int(fixed.sum())} are kept (entered, no "
-        f"failure in {TRAINING_SCENARIOS} training scenarios of seed {seed}), "
+        f"failure in {search.pilot} pilot scenarios of seed {seed}), "
         f"{int((~entered).sum())} were never entered; failures in "
         + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
@@ -323,7 +338,12 @@ def repair(
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(
-        judge, sailor, deadline, log=(lambda s: None) if quiet else log, tune_controller=False
+        judge,
+        sailor,
+        deadline,
+        log=(lambda s: None) if quiet else log,
+        tune_controller=False,
+        **_FOCUS,
     )
     try:
         plan, fixed, failed = _repair_search(search, sailor, probe, points, given, names, m, log)
@@ -334,7 +354,7 @@ def repair(
     header = [
         f"{m.name}: repaired by `sailverify repair {campaign.path}`",
         f"(search seed {search_seed}, {spent / 60:.1f} min) from {m.path.name}.",
-        "Sites without failures in the training scenarios are kept as they were.",
+        "Sites without failures in the pilot scenarios are kept as they were.",
     ]
     _write(out, campaign, cm, plan, all_names, header, f"the campaign of {campaign.path}, repaired")
     # before and after on the same fresh seed (the campaign's own)
@@ -393,6 +413,9 @@ def _report_head(command, campaign, search_seed, budget_minutes, spent, judge, s
         "budget_s": 60.0 * budget_minutes,
         "search_s": round(spent, 1),
         "training_scenarios": TRAINING_SCENARIOS,
+        "pilot_scenarios": search.pilot if search.focused else 0,
+        "focused_scenarios": len(search.training_rows()) if search.focused else 0,
+        "held_out_scenarios": len(search.holdout_rows()),
         "scenario_runs": judge.evaluations,
         "engine_s": round(judge.engine_s, 1),
         "rounds": search.rounds,

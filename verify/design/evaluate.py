@@ -54,6 +54,9 @@ class Judge:
     campaign: object
     cols: dict
     lane_block: int = 64
+    # [n] what each training scenario stands for (scenarios of the population it was drawn
+    # from, `Judge.focus`); None: one each
+    weights: np.ndarray | None = None
     # runs a batch elsewhere (`verify.engine.cluster.JudgeOnCluster`): None, this process
     executor: object = None
     evaluations: int = 0  # candidate-scenario runs so far
@@ -68,6 +71,12 @@ class Judge:
     @property
     def n(self) -> int:
         return len(self.cols["scenario_id"])
+
+    def focus(self, rows, weights) -> None:
+        """Train from now on on rows ``rows`` of the current scenarios, each standing for
+        ``weights`` of them (a stratified sample: `focused_rows`)."""
+        self.cols = {k: np.asarray(v)[rows] for k, v in self.cols.items()}
+        self.weights = np.asarray(weights, float)
 
     def run(self, tables, scenarios, controller=None):
         """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]
@@ -163,13 +172,35 @@ class Judge:
             "ideal_time_s": ideal_s[:n],
             "time_in_site": rec.time_in_site,
             "min_clearance_m": rec.min_clearance,
+            "row": np.asarray(scenarios)[:n],
         }
 
     def lane_cost(self, res) -> np.ndarray:
         """Cost of each lane: 0 arrived, 1 not arrived, HARD_COST lost, plus TIME_WEIGHT
-        per ideal time an arrival took."""
+        per ideal time an arrival took; times the weight of the lane's scenario."""
         out = np.asarray(res["outcome"])
         base = np.where(np.isin(out, HARD), HARD_COST, (out != "reached").astype(float))
         ideal = np.where(np.isfinite(res["ideal_time_s"]), res["ideal_time_s"], np.inf)
         late = np.where(res["outcome"] == "reached", res["end_time_s"] / ideal, 0.0)
-        return base + TIME_WEIGHT * np.nan_to_num(late)
+        cost = base + TIME_WEIGHT * np.nan_to_num(late)
+        return cost if self.weights is None else cost * self.weights[res["row"]]
+
+
+def focused_rows(failed, size: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """A stratified sample of a pilot run: (rows, weights). ``failed`` [P] bool says which
+    pilot scenarios failed; the sample has at most ``size`` rows: every failure while they
+    fit in two thirds of it (else that many, drawn at random), and successes for the rest;
+    each row stands for its stratum's size over the rows drawn from it, so a weighted sum
+    over the sample estimates the sum over the pilot without bias, whatever plan is judged.
+    The failures are what a search can learn from; the successes guard against a change
+    that breaks them."""
+    failed = np.asarray(failed, bool)
+    bad, good = np.nonzero(failed)[0], np.nonzero(~failed)[0]
+    n_bad = min(len(bad), max(size - len(good), (2 * size) // 3))
+    n_good = min(len(good), size - n_bad)
+    rows, weights = [np.zeros(0, int)], [np.zeros(0)]
+    for stratum, k in ((bad, n_bad), (good, n_good)):
+        if k:
+            rows.append(np.sort(rng.choice(stratum, k, replace=False)))
+            weights.append(np.full(k, len(stratum) / k))
+    return np.concatenate(rows), np.concatenate(weights)

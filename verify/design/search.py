@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from verify.design import layout as L
-from verify.design.evaluate import HARD, Judge, heading_table
+from verify.design.evaluate import HARD, Judge, focused_rows, heading_table
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
@@ -244,6 +244,17 @@ class Search:
     tune_controller: bool = True  # repair leaves the team's controller settings alone
     allow_split: bool = True
     max_sites: int = 200
+    # the heading rounds train on a stratified sample of a pilot run of this many
+    # scenarios (`focus_on`); 0: on the scenarios the judge came with
+    pilot: int = 0
+    focused_size: int = 128  # training scenarios drawn from the pilot
+    # held-out scenarios drawn from the rest of the pilot: a heading change is kept only
+    # when it also lowers their cost (`_confirmed`); 0: none
+    holdout_size: int = 0
+    focused: bool = False
+    _n_train: int | None = None  # the judge's first rows are the training ones
+    _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
+    _held: tuple | None = None  # (plan, cost, results) on the held-out rows
     rounds: list = field(default_factory=list)
     started: float = field(default_factory=time.monotonic)
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
@@ -252,18 +263,20 @@ class Search:
         """(cost [n], per-lane results) of ``plan`` on every training scenario."""
         return self.evaluate_side_by_side([plan])[0]
 
-    def evaluate_side_by_side(self, plans: list[Plan]):
-        """`evaluate` of several plans of the same reference points, in one batch: an
+    def evaluate_side_by_side(self, plans: list[Plan], rows=None):
+        """`evaluate` of several plans of the same reference points, in one batch (on
+        the judge's scenarios ``rows``; default the training scenarios): an
         evaluation lasts as long as its slowest boat, and its last hours run few lanes,
         so several plans cost little more than one (Brest, 96 training scenarios: one
         controller try 128 to 138 s, four side by side 192 s)."""
         from verify.design.mission_file import compiled
 
         self.judge.cm = compiled(self.judge.cm, _sites(plans[0]), None)
-        n = self.judge.n
+        rows = self.training_rows() if rows is None else rows
+        n = len(rows)
         tables = [t for p in plans for t in [p.table()] * n]
         controller = [c for p in plans for c in [p.controller] * n]
-        res = self.judge.run(tables, np.tile(np.arange(n), len(plans)), controller)
+        res = self.judge.run(tables, np.tile(rows, len(plans)), controller)
         cost = self.judge.lane_cost(res)
         part = lambda a, k: a[k * n : (k + 1) * n]  # noqa: E731
         return [
@@ -273,7 +286,9 @@ class Search:
 
     def _say(self, phase: str, plan: Plan, cost, note: str = ""):
         left = max(0.0, self.deadline - time.monotonic())
-        score = float(np.mean(cost))
+        weights = self.judge.weights
+        total = len(cost) if weights is None else float(weights[self.training_rows()].sum())
+        score = float(np.sum(cost)) / total
         self.rounds.append(
             {
                 "phase": phase,
@@ -285,7 +300,7 @@ class Search:
             }
         )
         self.log(
-            f"design: {phase}: score {score:.3f} (mean cost per training scenario), "
+            f"design: {phase}: score {score:.3f} (mean cost per scenario), "
             f"{self.judge.evaluations} scenario runs, {len(plan.points)} sites, "
             f"{left / 60:.1f} min left{'; ' + note if note else ''}"
         )
@@ -307,9 +322,11 @@ class Search:
         a plan worse than one it has seen."""
         if self.tune_controller:
             plan, cost, res = self._controller_round(plan)
-        else:
+        elif not self.pilot or self.focused:
             cost, res = self.evaluate(plan)
             self._say("start", plan, cost)
+        if self.pilot and not self.focused:
+            cost, res = self.training_part(self._timed(self.focus_on, plan)[1])
         best = (cost, plan)
         tried: dict[int, set] = {}
         while self.time_left():
@@ -330,6 +347,83 @@ class Search:
             self._say("end", best[1], best[0], "back to the best plan seen")
         return best[1]
 
+    def focus_on(self, plan: Plan):
+        """Run ``plan`` on a pilot of ``pilot`` scenarios (the search's seed) and train
+        from then on on a stratified sample of them (`evaluate.focused_rows`): all the
+        failures while they fit, and successes that stand for the rest. On a nearly safe
+        mission a plain sample holds a handful of failures (Brest, 96 scenarios: about
+        12, two of them in the south-west winds that fail most), too few to tell one
+        site's headings from another's. Returns (cost, results) of ``plan`` on the whole
+        pilot (`training_part` gives the sample's) and logs the pilot's figures."""
+        from verify.engine.campaign import sample_columns
+
+        judge = self.judge
+        judge.cols = sample_columns(judge.campaign, np.arange(self.pilot))
+        judge.weights = None
+        cost, res = self.evaluate(plan)
+        failed = res["outcome"] != "reached"
+        lost = np.isin(res["outcome"], HARD)
+        rng = np.random.default_rng([judge.campaign.seed, self.pilot])
+        rows, weights = focused_rows(failed, self.focused_size, rng)
+        rest = np.setdiff1d(np.arange(self.pilot), rows)
+        held, held_w = focused_rows(failed[rest], self.holdout_size, rng)
+        judge.focus(np.concatenate([rows, rest[held]]), np.concatenate([weights, held_w]))
+        self.focused, self._pilot_rows, self._n_train = True, rows, len(rows)
+        self._say(
+            "pilot",
+            plan,
+            cost,
+            f"{int(failed.sum())} of {self.pilot} failed ({int(lost.sum())} lost); training "
+            f"on {int(failed[rows].sum())} of them and {int((~failed[rows]).sum())} arrivals"
+            + (
+                f", {int(failed[rest[held]].sum())} and {int((~failed[rest[held]]).sum())} held out"
+                if len(held)
+                else ""
+            ),
+        )
+        return cost, res
+
+    def training_rows(self) -> np.ndarray:
+        """The judge's rows of the training scenarios."""
+        return np.arange(self.judge.n if self._n_train is None else self._n_train)
+
+    def holdout_rows(self) -> np.ndarray:
+        """The judge's rows of the held-out scenarios (none before `focus_on`)."""
+        return np.arange(self.judge.n)[len(self.training_rows()) :]
+
+    def _confirmed(self, plan: Plan, trial: Plan) -> bool:
+        """Whether ``trial`` (``plan`` with some sites' lists changed) also costs less
+        than ``plan`` on the held-out scenarios, by more than MIN_GAIN. Of the many
+        changes a round tries, the one kept is the one that did best on the training
+        boats, partly by luck (a changed heading moves a boat's whole run, and a boat
+        that failed by its noise may then arrive by it): on Brest, 35 minutes of rounds
+        took the training cost from 0.554 to 0.300 and the validation from 86.8 to 87.0 %
+        arrival. The held-out boats had no say in the choice. The trial runs only on
+        those that entered a changed site (the others cannot change)."""
+        rows = self.holdout_rows()
+        if self._held is None or self._held[0] is not plan:
+            ((base, res),) = self.evaluate_side_by_side([plan], rows)
+            self._held = (plan, base, res)
+        _, base, res = self._held
+        changed = np.nonzero(trial.choice != plan.choice)[0]
+        who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
+        cost, out = base.copy(), {k: np.array(v) for k, v in res.items()}
+        if len(who):
+            ((cost[who], part),) = self.evaluate_side_by_side([trial], rows[who])
+            for k, v in part.items():
+                out[k][who] = v
+        ok = cost.sum() < base.sum() - MIN_GAIN
+        if ok:  # off its changed sites the trial's results are the plan's
+            self._held = (trial, cost, out)
+        return bool(ok)
+
+    def training_part(self, res):
+        """(cost, results) on the training sample, from results on the whole pilot."""
+        rows = self._pilot_rows
+        res = {k: np.asarray(v)[rows] for k, v in res.items()}
+        res["row"] = np.arange(len(rows))  # a lane's outcome does not depend on its batch
+        return self.judge.lane_cost(res), res
+
     def failed_sites(self, plan: Plan, cost, res) -> np.ndarray:
         """[S] bool: sites that some failed scenario ended in (as the report attributes
         collisions and escapes; a timeout to where it ended)."""
@@ -337,12 +431,12 @@ class Search:
 
         end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
         out = np.zeros(len(plan.points), bool)
-        out[end[cost >= 1.0]] = True
+        out[end[res["outcome"] != "reached"]] = True
         return out
 
     def _blame(self, plan: Plan, cost, res) -> np.ndarray:
         visited = res["time_in_site"] > 0
-        failed = cost >= 1.0
+        failed = res["outcome"] != "reached"
         blame = (visited & failed[:, None]).astype(float).T @ cost
         from verify.missions.mission import nearest_site
 
@@ -407,6 +501,15 @@ class Search:
         k = int(np.argmin([c.sum() for c, _ in outs]))  # a tie: together
         trial, (t_cost, t_res) = trials[k], outs[k]
         changed = [int(i) for i in np.nonzero(trial.choice != plan.choice)[0]]
+        if len(self.holdout_rows()) and not self._confirmed(plan, trial):
+            self._say(
+                "headings",
+                plan,
+                cost,
+                f"changed {len(changed)} site(s) for the training scenarios, not confirmed "
+                "on the held-out ones: not kept",
+            )
+            return plan, cost, res, True
         for i in changed:  # sites seen by the same boats: their alternatives may help now
             seen = visited[:, i]
             for j in range(len(plan.points)):
@@ -487,7 +590,7 @@ class Search:
 
         blame = self._blame(plan, cost, res)
         end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
-        failed = cost >= 1.0
+        failed = res["outcome"] != "reached"
         m = self.sailor.cm.mission
         for i in np.argsort(-blame, kind="stable"):
             if blame[i] <= 0:
