@@ -23,6 +23,7 @@ upper bound is, ``ok`` otherwise.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -111,14 +112,37 @@ def cause_counts(df) -> dict:
     return {c: int((cause == c).sum()) for c in CAUSES}
 
 
-def visits(df, owner, n_sites) -> np.ndarray:
+class SiteTime(NamedTuple):
+    """What the statistics need of the scenarios' time in each site (the columns
+    ``time_in_site_<i>_s``: most of a table, 155 of its 200 columns on Brest)."""
+
+    spent: np.ndarray  # [scenarios, sites] bool: spent any time in the site's cell
+    median_s: np.ndarray  # [sites] median time of the scenarios that spent any there (0: none)
+
+
+def site_time(parts, ids, n_sites) -> SiteTime:
+    """`SiteTime` from DataFrames of scenario_id and the time-in-site columns (a folder's
+    parts, read one at a time, or the whole table), rows in the order of ``ids`` (sorted)."""
+    spent = np.zeros((len(ids), n_sites), bool)
+    times = [[] for _ in range(n_sites)]
+    for part in parts:
+        at = np.searchsorted(ids, part["scenario_id"].to_numpy())
+        for i in range(n_sites):  # a column at a time: no float copy of the whole table
+            col = f"time_in_site_{i}_s"
+            if col not in part:
+                continue
+            t = part[col].to_numpy()
+            spent[at, i] = t > 0
+            times[i].append(t[t > 0].astype(float))
+    median = [np.median(np.concatenate(t)) if sum(map(len, t)) else 0.0 for t in times]
+    return SiteTime(spent, np.array(median, float))
+
+
+def visits(spent, owner, n_sites) -> np.ndarray:
     """[scenarios, sites] bool: the scenario entered the site (spent time in its cell, or
     a failure attributed there: a boat can end in a cell its controller never switched to,
     the site margin's hysteresis, and a failure there still counts it as entered)."""
-    visited = owner[:, None] == np.arange(n_sites)
-    for i in range(n_sites):  # a column at a time: no float copy of the whole table
-        visited[:, i] |= df[f"time_in_site_{i}_s"].to_numpy() > 0
-    return visited
+    return spent | (owner[:, None] == np.arange(n_sites))
 
 
 def _per_site(owner, selected, n_sites) -> np.ndarray:
@@ -126,19 +150,22 @@ def _per_site(owner, selected, n_sites) -> np.ndarray:
     return np.bincount(owner[selected & (owner >= 0)], minlength=n_sites)[:n_sites]
 
 
-def site_table(df, tracks, names, settings, switches=None, last=None):
+def site_table(df, tracks, names, settings, switches=None, last=None, times=None):
     """Per-site statistics and verdicts (one row per site, in order), and each scenario's
     site (`attribute`). ``switches``: heading switches per site, ``last``: the timeouts'
-    last-stretch sites (both from the folder's aggregates), else counted from ``tracks``."""
+    last-stretch sites (both from the folder's aggregates), else counted from ``tracks``;
+    ``times``: the `SiteTime` of ``df``'s rows, else from its own time-in-site columns."""
     conf, thr = settings["confidence"], settings["threshold"]
     n_sites = len(names)
+    if times is None:
+        times = site_time([df], df["scenario_id"].to_numpy(), n_sites)
     owner = attribute(df, tracks, settings["horizon_s"], settings["last_stretch_s"], last)
     if switches is None:
         switches = _switches_by_site(tracks, n_sites)
     cause = _causes(df)
     outcome = df["outcome"].to_numpy()
     every = np.ones(len(df), bool)
-    entered = visits(df, owner, n_sites).sum(axis=0)
+    entered = visits(times.spent, owner, n_sites).sum(axis=0)
     failures = _per_site(owner, every, n_sites)
     by = {o: _per_site(owner, outcome == o, n_sites) for o in ("collision", "escaped", "timeout")}
     by_cause = {c: _per_site(owner, cause == c, n_sites) for c in CAUSES}
@@ -146,8 +173,6 @@ def site_table(df, tracks, names, settings, switches=None, last=None):
     rows = []
     for i, name in enumerate(names):
         n, k, collisions = int(entered[i]), int(failures[i]), int(by["collision"][i])
-        col = f"time_in_site_{i}_s"
-        spent = df.loc[df[col] > 0, col]  # the time of the scenarios that spent any there
         verdict = (
             "unsafe" if collisions > 0 or lo[i] > thr else ("marginal" if hi[i] > thr else "ok")
         )
@@ -164,7 +189,7 @@ def site_table(df, tracks, names, settings, switches=None, last=None):
                 "failure_lower": float(lo[i]),
                 "failure_upper": float(hi[i]),
                 # 0 for a site entered only by a failure attributed there (no time in it)
-                "median_time_s": float(spent.median()) if len(spent) else 0.0,
+                "median_time_s": float(times.median_s[i]),
                 "heading_switches_per_entry": switches[i] / n if n else 0.0,
                 "verdict": verdict,
                 **{f"cause_{c}": int(by_cause[c][i]) for c in CAUSES},
@@ -184,10 +209,11 @@ def _switches_by_site(tracks: pd.DataFrame, n_sites: int) -> np.ndarray:
     )
 
 
-def sector_matrix(df, owner, n_sites, width, confidence):
-    """Failure rate per (site, wind sector): failures attributed there over entries there."""
+def sector_matrix(df, owner, n_sites, width, confidence, spent):
+    """Failure rate per (site, wind sector): failures attributed there over entries there
+    (``spent``: `SiteTime.spent` of ``df``'s rows)."""
     sec = sectors(df["wind_from_deg"], width)
-    visited = visits(df, owner, n_sites)
+    visited = visits(spent, owner, n_sites)
     rows = []
     for s in np.arange(0.0, 360.0, width):
         in_sec = sec == s
@@ -224,17 +250,29 @@ class Loaded(NamedTuple):
     figures: the manifest, the scenario table and the aggregates (None: an older folder)."""
 
     manifest: dict
-    scenarios: pd.DataFrame
+    scenarios: pd.DataFrame  # every column but the time in each site
     aggregates: dict | None
+    site_time: SiteTime
 
 
 def load(folder) -> Loaded:
-    """The folder's `Loaded`; refuses a damaged or unfinished folder (exit 2)."""
+    """The folder's `Loaded`; refuses a damaged or unfinished folder (exit 2). The time in
+    each site is read a part at a time into `SiteTime` (a million Brest scenarios: 3.5 GB
+    as one table)."""
+    import pyarrow.parquet as pq
+
     from verify.engine.aggregates import read_aggregates
-    from verify.engine.results import check_folder, read_scenarios
+    from verify.engine.results import SCENARIOS, check_folder, read_scenarios, scenario_parts
 
     manifest = check_folder(folder)
-    return Loaded(manifest, read_scenarios(folder), read_aggregates(folder, manifest))
+    first = min((Path(folder) / SCENARIOS).glob("part-*.parquet"))
+    names = pq.read_schema(first).names
+    timed = [c for c in names if c.startswith("time_in_site_")]
+    df = read_scenarios(folder, columns=[c for c in names if c not in timed])
+    n_sites = len(manifest["mission"]["sites"])
+    ids = df["scenario_id"].to_numpy()
+    times = site_time(scenario_parts(folder, ["scenario_id", *timed]), ids, n_sites)
+    return Loaded(manifest, df, read_aggregates(folder, manifest), times)
 
 
 def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
@@ -242,13 +280,12 @@ def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
     writes sites.parquet, summary.json and summary.md there (atomically) and returns the
     summary."""
     import json
-    from pathlib import Path
 
     from verify.atomic import atomic_path
     from verify.engine.results import read_tracks, record_aggregates
 
     folder = Path(folder)
-    manifest, df, agg = loaded or load(folder)
+    manifest, df, agg, times = loaded or load(folder)
     s = settings_from(manifest, overrides)
     names = manifest["mission"]["sites"]
     switches, last, tracks = None, None, pd.DataFrame()
@@ -258,8 +295,8 @@ def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
             last = agg["last_stretch"]
     if last is None:  # an older folder, or another last stretch: the timeouts' tracks
         tracks = read_tracks(folder, df.loc[df["outcome"] == "timeout", "scenario_id"])
-    sites, owner = site_table(df, tracks, names, s, switches, last)
-    matrix = sector_matrix(df, owner, len(names), s["sector_deg"], s["confidence"])
+    sites, owner = site_table(df, tracks, names, s, switches, last, times)
+    matrix = sector_matrix(df, owner, len(names), s["sector_deg"], s["confidence"], times.spent)
     overall = rate_table(df["outcome"], s["confidence"])
     sec = sectors(df["wind_from_deg"], s["sector_deg"])
     by_sector = []
