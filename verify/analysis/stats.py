@@ -247,7 +247,8 @@ def settings_from(manifest: dict, overrides=None) -> dict:
 
 class Loaded(NamedTuple):
     """What a report reads of a results folder, read once for the statistics and the
-    figures: the manifest, the scenario table and the aggregates (None: an older folder)."""
+    figures: the manifest, the scenario table, the aggregates (None: an older folder) and
+    the time in each site."""
 
     manifest: dict
     scenarios: pd.DataFrame  # every column but the time in each site
