@@ -530,7 +530,9 @@ class _RowJudge(_FakeJudge):
 
         self.evaluations += len(scenarios)
         self.batches += 1
-        cost = np.array([self.cost_of(t[0][0, 0], r) for t, r in zip(tables, scenarios)])
+        cost = np.array(
+            [self.cost_of(t[0][0, 0], r) for t, r in zip(tables, scenarios, strict=True)]
+        )
         return {
             "cost": cost,
             "outcome": np.where(cost >= 1.0, "timeout", "reached"),
