@@ -8,7 +8,7 @@ from verify.engine.results import outcome_counts
 def outcome_lines(folder, manifest) -> list[str]:
     """Outcomes with counts and rates, and the engine's throughput."""
     counts = outcome_counts(folder)
-    n = sum(counts.values())
+    n = counts.total()
     lines = [f"{manifest['campaign']['name']}: {n} scenarios in {folder}"]
     for outcome in manifest["outcomes"]:
         k = int(counts.get(outcome, 0))

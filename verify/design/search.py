@@ -251,8 +251,7 @@ class Search:
     # held-out scenarios drawn from the rest of the pilot: a heading change is kept only
     # when it also lowers their cost (`_confirmed`); 0: none
     holdout_size: int = 0
-    focused: bool = False
-    _n_train: int | None = None  # the judge's first rows are the training ones
+    _n_train: int | None = None  # after `focus_on`, the judge's first rows train
     _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
     _held: tuple | None = None  # (plan, cost, results) on the held-out rows
     rounds: list = field(default_factory=list)
@@ -368,7 +367,7 @@ class Search:
         rest = np.setdiff1d(np.arange(self.pilot), rows)
         held, held_w = focused_rows(failed[rest], self.holdout_size, rng)
         judge.focus(np.concatenate([rows, rest[held]]), np.concatenate([weights, held_w]))
-        self.focused, self._pilot_rows, self._n_train = True, rows, len(rows)
+        self._pilot_rows, self._n_train = rows, len(rows)
         self._say(
             "pilot",
             plan,
@@ -382,6 +381,11 @@ class Search:
             ),
         )
         return cost, res
+
+    @property
+    def focused(self) -> bool:
+        """Whether the search trains on a pilot's sample (`focus_on` has run)."""
+        return self._n_train is not None
 
     def training_rows(self) -> np.ndarray:
         """The judge's rows of the training scenarios."""

@@ -351,8 +351,7 @@ class _Looks:
         self.thresholds = campaign.gate
         self.confidence = campaign.report["confidence"]
         self.cap = campaign.scenarios
-        self.counts: dict[str, int] = {}
-        self.n = 0
+        self.counts = Counter()
         self.state = None
         if done:  # resumed: the chunks already written count
             self.add(R.outcome_counts(out))
@@ -361,13 +360,16 @@ class _Looks:
     def decided(self) -> bool:
         return self.state is not None and self.state["decided"]
 
+    @property
+    def n(self) -> int:
+        """Scenarios counted so far."""
+        return self.counts.total()
+
     def add(self, counts: dict) -> dict:
         """Count more scenarios: ``counts`` of them by outcome."""
         from verify.rare.sequential import summary
 
-        for o, k in counts.items():
-            self.counts[o] = self.counts.get(o, 0) + k
-        self.n += sum(counts.values())
+        self.counts.update(counts)
         alpha = 1.0 - self.confidence
         self.state = summary(self.counts, self.n, self.thresholds, alpha, self.confidence)
         self.state["max_scenarios"] = self.cap
