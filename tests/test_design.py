@@ -414,6 +414,35 @@ def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkey
     assert judge.batches == 2
 
 
+def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypatch):
+    """The pilot (512 scenarios) only serves the heading rounds after it: started with
+    less time left than the last round took, it carried the search past its budget (a
+    6-minute design of an unseen coast searched for 6.9). With time left it runs."""
+    import time
+
+    tries = ({"rudder_gain": 2.0},)
+    for budget_s, piloted in ((0.25, False), (5.0, True)):
+        judge = _FakeJudge(lambda c: 1.0, delay=0.2)
+        plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=budget_s)
+        search.pilot = 512
+        calls = []
+
+        def pilot(p, calls=calls, judge=judge):
+            calls.append(p)
+            res = judge.run(None, [0] * judge.n, [{}])
+            return res["cost"], res
+
+        monkeypatch.setattr(search, "focus_on", pilot)
+        monkeypatch.setattr(search, "training_part", lambda res: (res["cost"], res))
+        monkeypatch.setattr(search, "_heading_round", lambda p, c, r, t: (p, c, r, False))
+        monkeypatch.setattr(search, "_split", lambda p, c, r: None)
+        t0 = time.monotonic()
+        search.run(plan)
+        assert bool(calls) == piloted
+        if not piloted:
+            assert time.monotonic() - t0 < budget_s
+
+
 def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps(monkeypatch):
     """Several tries share a batch; of two that each help, the better is kept and the
     other is tried again on top of it, so both end up set, as one after the other would;

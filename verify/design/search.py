@@ -321,10 +321,13 @@ class Search:
         a plan worse than one it has seen."""
         if self.tune_controller:
             plan, cost, res = self._controller_round(plan)
-        elif not self.pilot or self.focused:
+        # the pilot only serves the heading rounds: with no time left for a round as long
+        # as the last one, it would only carry the search past its budget
+        pilot = self.pilot and not self.focused and self.time_left()
+        if not self.tune_controller and not pilot:
             cost, res = self.evaluate(plan)
             self._say("start", plan, cost)
-        if self.pilot and not self.focused:
+        if pilot:
             cost, res = self.training_part(self._timed(self.focus_on, plan)[1])
         best = (cost, plan)
         tried: dict[int, set] = {}
