@@ -212,8 +212,11 @@ def heading_scores(cm, i, points, owner, clear: Field, to_target: Field, no_go_d
     u0x, u0y = ux[:, 1, None], uy[:, 1, None]
     d0 = to_target.at(samples[:, 0], samples[:, 1])[None, :]
     d1 = to_target.at(samples[None, :, 0] + look * u0x, samples[None, :, 1] + look * u0y)
+    # a sample cut off from the target (d0 infinite) counts as no progress whatever d1 is
+    reached = np.isfinite(d0)
+    d0 = np.where(reached, d0, 0.0)
     made = np.clip(np.where(np.isfinite(d1), d0 - d1, -2.0 * look) / look, -2.0, 2.0)
-    progress = np.mean(np.where(np.isfinite(d0), made, 0.0), axis=1)
+    progress = np.mean(np.where(reached, made, 0.0), axis=1)
     winds = np.arange(0.0, 360.0, WIND_STEP_DEG)
     off = np.abs(bearing_offset(headings[:, None], winds[None, :]))  # TWA
     sailable = off > no_go_deg + SAIL_MARGIN_DEG
