@@ -24,6 +24,7 @@ import gzip
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 from collections import Counter, defaultdict
@@ -39,6 +40,7 @@ os.environ["XLA_FLAGS"] = (
 sys.path.insert(0, str(ROOT))
 
 NOT_WORK = {"parameter", "get-tuple-element", "constant", "bitcast", "tuple", "fusion"}
+OP = re.compile(r"= (?:\([^=]*?\)|\S+) ([\w-]+)\(")  # an HLO instruction's opcode
 
 
 def parse():
@@ -50,7 +52,7 @@ def parse():
 
 
 def profile(campaign_path: str, lanes: int) -> tuple[dict, dict, int]:
-    """(µs per step and calls of each trace event, the campaign's steps per block)."""
+    """(µs in all and calls of each trace event over one block, the block's steps)."""
     import jax
 
     from verify.engine import simulate as E
@@ -117,7 +119,7 @@ def hlo_breakdown():
 
     def ops(name):
         for line in comps[name]:
-            m = re.search(r"= (?:\([^=]*?\)|\S+) ([\w-]+)\(", line)
+            m = OP.search(line)
             if m:
                 yield m.group(1), line
             for callee in re.findall(r"(?:calls|to_apply)=%([\w.\-]+)", line):
@@ -125,7 +127,7 @@ def hlo_breakdown():
 
     # the step loop: of the innermost while bodies (no loop inside), the one with most
     # fused loops (the others draw the noise)
-    bodies = [b for b in re.findall(r"body=%([\w.\-]+)", "\n".join(lines))]
+    bodies = re.findall(r"body=%([\w.\-]+)", "\n".join(lines))
     inner = [b for b in bodies if not any(" while(" in x for x in comps[b])]
     step = max(inner, key=lambda b: _direct(comps[b])["fusion"])
     direct = _direct(comps[step])
@@ -140,7 +142,7 @@ def hlo_breakdown():
 
 def _direct(lines) -> Counter:
     """Operations of a computation by kind, without those of what it calls."""
-    found = (re.search(r"= (?:\([^=]*?\)|\S+) ([\w-]+)\(", line) for line in lines)
+    found = (OP.search(line) for line in lines)
     return Counter(m.group(1) for m in found if m)
 
 
@@ -163,4 +165,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    finally:
+        shutil.rmtree(DUMP, ignore_errors=True)
