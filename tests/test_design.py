@@ -443,6 +443,47 @@ def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypat
             assert time.monotonic() - t0 < budget_s
 
 
+def test_the_first_heading_round_is_judged_by_the_runs_it_will_make(monkeypatch):
+    """A heading round makes more scenario runs than the evaluation before it (a batch of
+    alternatives, two trials, the held-out check): judged by that evaluation's time, the
+    first round of a 4-minute repair started with 1.6 minutes left and ended 1.2 late. At
+    the pace of the last evaluation, a round of that many runs is started only if it
+    fits; with the time for it, it runs."""
+    import time
+
+    import numpy as np
+
+    from verify.design.search import MAX_LANES
+
+    for budget_s, rounds in ((0.5, 0), (3.0, 1)):
+        judge = _FakeJudge(lambda c: 1.0)
+        plan, search = _one_site_search(monkeypatch, (), judge, budget_s=budget_s)
+        search.tune_controller = False
+        pace = 0.2 / judge.n  # seconds a scenario run
+
+        def evaluate(p, judge=judge, pace=pace):
+            time.sleep(pace * judge.n)
+            judge.evaluations += judge.n
+            return np.ones(judge.n), {}
+
+        made = []
+
+        def heading_round(p, c, r, t, judge=judge, pace=pace, made=made):
+            runs = MAX_LANES + 2 * judge.n  # as many as the bound: it sleeps that long
+            time.sleep(pace * runs)
+            judge.evaluations += runs
+            made.append(runs)
+            return p, c, r, False
+
+        monkeypatch.setattr(search, "evaluate", evaluate)
+        monkeypatch.setattr(search, "_heading_round", heading_round)
+        monkeypatch.setattr(search, "_split", lambda p, c, r: None)
+        t0 = time.monotonic()
+        search.run(plan)
+        assert len(made) == rounds
+        assert time.monotonic() - t0 < budget_s
+
+
 def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps(monkeypatch):
     """Several tries share a batch; of two that each help, the better is kept and the
     other is tried again on top of it, so both end up set, as one after the other would;

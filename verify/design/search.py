@@ -257,6 +257,8 @@ class Search:
     rounds: list = field(default_factory=list)
     started: float = field(default_factory=time.monotonic)
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
+    last_round_runs: int = 0  # and how many scenario runs it made
+    _heading_runs: int = 0  # scenario runs of the last heading round that ran any
 
     def evaluate(self, plan: Plan):
         """(cost [n], per-lane results) of ``plan`` on every training scenario."""
@@ -304,16 +306,31 @@ class Search:
             f"{left / 60:.1f} min left{'; ' + note if note else ''}"
         )
 
-    def time_left(self) -> bool:
+    def time_left(self, runs: int | None = None) -> bool:
         """Whether a round as long as the last one would end by the deadline (a round
-        cannot be stopped half-way: without this the search overran its budget by one)."""
-        return time.monotonic() + self.last_round_s < self.deadline
+        cannot be stopped half-way: without this the search overran its budget by one);
+        with ``runs``, a round of that many scenario runs at the last round's pace."""
+        need = self.last_round_s
+        if runs is not None and self.last_round_runs:
+            need *= runs / self.last_round_runs
+        return time.monotonic() + need < self.deadline
 
     def _timed(self, f, *args):
-        t0 = time.monotonic()
+        t0, runs = time.monotonic(), self.judge.evaluations
         out = f(*args)
         self.last_round_s = time.monotonic() - t0
+        self.last_round_runs = self.judge.evaluations - runs
         return out
+
+    def _round_runs(self) -> int:
+        """Scenario runs the next heading round may make: as many as the last one, or,
+        before any, a batch of alternatives, two trials on the training scenarios and the
+        held-out check (a 4-minute repair of an unseen coast started its first round with
+        1.6 minutes left, by a start evaluation of 128 runs, or untimed; the round made
+        896 and the search took 5.2 minutes)."""
+        if self._heading_runs:
+            return self._heading_runs
+        return MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
 
     def run(self, plan: Plan) -> Plan:
         """The best plan evaluated (on every training scenario): a split is kept for the
@@ -325,14 +342,15 @@ class Search:
         # as the last one, it would only carry the search past its budget
         pilot = self.pilot and not self.focused and self.time_left()
         if not self.tune_controller and not pilot:
-            cost, res = self.evaluate(plan)
+            cost, res = self._timed(self.evaluate, plan)  # the pace of the rounds to come
             self._say("start", plan, cost)
         if pilot:
             cost, res = self.training_part(self._timed(self.focus_on, plan)[1])
         best = (cost, plan)
         tried: dict[int, set] = {}
-        while self.time_left():
+        while self.time_left(self._round_runs()):
             plan, cost, res, changed = self._timed(self._heading_round, plan, cost, res, tried)
+            self._heading_runs = self.last_round_runs or self._heading_runs
             if not changed and self.time_left():  # no heading left to try: split, or stop
                 split = None
                 if self.allow_split and len(plan.points) < self.max_sites:
