@@ -445,7 +445,7 @@ def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypat
 
 def test_the_first_heading_round_is_judged_by_the_runs_it_will_make(monkeypatch):
     """A heading round makes more scenario runs than the evaluation before it (a batch of
-    alternatives, two trials, the held-out check): judged by that evaluation's time, the
+    alternatives, two trials, the held-out check): with the start evaluation untimed, the
     first round of a 4-minute repair started with 1.6 minutes left and ended 1.2 late. At
     the pace of the last evaluation, a round of that many runs is started only if it
     fits; with the time for it, it runs."""

@@ -325,9 +325,8 @@ class Search:
     def _round_runs(self) -> int:
         """Scenario runs the next heading round may make: as many as the last one, or,
         before any, a batch of alternatives, two trials on the training scenarios and the
-        held-out check (a 4-minute repair of an unseen coast started its first round with
-        1.6 minutes left, by a start evaluation of 128 runs, or untimed; the round made
-        896 and the search took 5.2 minutes)."""
+        held-out check (judged by no estimate, the first round of a 4-minute repair of an
+        unseen coast started with 1.6 minutes left, made 896 runs and ended 1.2 late)."""
         if self._heading_runs:
             return self._heading_runs
         return MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
@@ -338,9 +337,9 @@ class Search:
         a plan worse than one it has seen."""
         if self.tune_controller:
             plan, cost, res = self._controller_round(plan)
-        # the pilot only serves the heading rounds: with no time left for a round as long
-        # as the last one, it would only carry the search past its budget
-        pilot = self.pilot and not self.focused and self.time_left()
+        # the pilot only serves the heading rounds: with no time left for its runs at the
+        # last round's pace, it would only carry the search past its budget
+        pilot = self.pilot and not self.focused and self.time_left(self.pilot)
         if not self.tune_controller and not pilot:
             cost, res = self._timed(self.evaluate, plan)  # the pace of the rounds to come
             self._say("start", plan, cost)
