@@ -47,6 +47,7 @@ def main() -> None:
     ap.add_argument("plain", type=Path)
     ap.add_argument("--campaign", default="benchmarks/rare_mission/campaign.toml")
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--falsify-budget", type=int, default=4096)
     ap.add_argument("--estimate-budget", type=int, default=8192)
     ap.add_argument("--splitting-budget", type=int, default=4096)
@@ -58,7 +59,7 @@ def main() -> None:
     lo, hi = clopper_pearson(k, n)
     falsified, estimates, split = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for s in range(a.seeds):
+        for s in range(a.first_seed, a.first_seed + a.seeds):
             for tool, cmd in (
                 ("falsify", ["falsify", "--budget", str(a.falsify_budget), "--quiet"]),
                 ("is", ["estimate", "--budget", str(a.estimate_budget)]),

@@ -109,3 +109,71 @@ def test_the_estimate_agrees_with_a_plain_campaign(
     # the folder's report shows it beside the plain figure
     assert run_cli(["report", plain], capsys)[0] == 0
     assert title in (plain / "report" / "index.html").read_text()
+
+
+def _explicit_run(tmp_path, capsys, rows: pd.DataFrame, name: str):
+    """A plain `sailverify run` of these explicit scenarios of the tiny campaign (every
+    track kept): its scenarios and tracks tables, indexed by id."""
+    from verify.engine.campaign import rewrite_campaign
+
+    folder = tmp_path / name
+    folder.mkdir()
+    rows.to_parquet(folder / "scenarios.parquet", index=False)
+    source = tiny_campaign(tmp_path / f"{name}-source", [("chunk_size = 100", 'tracks = "all"')])
+    mission = str(source.parent / "mission.toml")
+    rewrite_campaign(source, folder / "campaign.toml", mission, "scenarios.parquet")
+    code, _, err = run_cli(
+        ["run", folder / "campaign.toml", "--out", folder / "r", "--quiet"], capsys
+    )
+    assert code == 0, err
+    table = pd.read_parquet(folder / "r" / "scenarios").set_index("scenario_id")
+    return folder / "r", table, pd.read_parquet(folder / "r" / "tracks")
+
+
+def test_a_spliced_scenario_has_its_sources_noise_from_each_splice_on(tmp_path, capsys):
+    """Falsification's branches: a scenario whose noise is spliced to another id from 0 s
+    is that scenario again, to the last digit; one spliced to its own id from T on
+    follows it exactly up to T, then goes its own way; `replay` of it ends as its run."""
+    from verify.engine.campaign import SPLICE_ID, SPLICE_S
+    from verify.engine.runner import replay_scenario
+
+    campaign = load_campaign(tiny_campaign(tmp_path / "in"))
+    cols = pd.DataFrame(sample_columns(campaign, np.arange(3)))
+    a = cols.iloc[[2]]
+    rows = pd.concat([a, a, a], ignore_index=True)
+    rows["scenario_id"] = [2, 50, 51]
+    rows[f"{SPLICE_S}1"], rows[f"{SPLICE_ID}1"] = [0.0, 0.0, 0.0], [-1, 2, 2]
+    rows[f"{SPLICE_S}2"], rows[f"{SPLICE_ID}2"] = [0.0, 0.0, 300.0], [-1, -1, 51]
+    folder, table, tracks = _explicit_run(tmp_path, capsys, rows, "spliced")
+    results = [c for c in table.columns if not c.startswith(("noise_splice", "time_in"))]
+    pd.testing.assert_series_equal(table.loc[2, results], table.loc[50, results], check_names=False)
+    track = {i: t.set_index("t_s")[["x_m", "y_m"]] for i, t in tracks.groupby("scenario_id")}
+    before = track[2].index <= 300.0
+    pd.testing.assert_frame_equal(track[51][before], track[2][before])
+    after = track[51].index.intersection(track[2].index[~before])
+    assert (track[51].loc[after] != track[2].loc[after]).any().any()
+    _, replayed, _, _, _ = replay_scenario(folder, 51)
+    assert replayed["min_clearance_m"] == pytest.approx(table.loc[51, "min_clearance_m"])
+    assert replayed["end_time_s"] == pytest.approx(table.loc[51, "end_time_s"])
+
+
+@pytest.mark.parametrize(
+    "splice, field",
+    [
+        ({"noise_splice_s_1": [15.0], "noise_splice_id_1": [3]}, "noise_splice_s_1"),
+        ({"noise_splice_s_1": [20.0]}, "noise_splice_id_1"),
+    ],
+)
+def test_a_splice_off_the_noise_blocks_or_without_its_id_is_refused(
+    tmp_path, capsys, splice, field
+):
+    from verify.engine.campaign import rewrite_campaign
+
+    campaign = load_campaign(tiny_campaign(tmp_path / "in"))
+    rows = pd.DataFrame(sample_columns(campaign, np.arange(1))).assign(**splice)
+    rows.to_parquet(tmp_path / "in" / "scenarios.parquet", index=False)
+    c = tmp_path / "in" / "explicit.toml"
+    rewrite_campaign(tmp_path / "in" / "campaign.toml", c, "mission.toml", "scenarios.parquet")
+    code, _, err = run_cli(["run", c, "--out", tmp_path / "r", "--quiet"], capsys)
+    assert code == 2 and err.count("\n") == 1 and field in err, err
+    assert not (tmp_path / "r").exists()

@@ -34,6 +34,10 @@ HORIZON_MARGIN = 1.5  # a fair horizon is at least this many ideal times
 
 # Named random streams of a scenario (fold_in indices under the scenario's key).
 STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 5, "vane": 6}
+# Noise splices of an explicit scenario (falsification's branches): from time
+# noise_splice_s_k on (s, a multiple of the noise block, increasing in k) its waves, wind
+# and sensor noise come from the id noise_splice_id_k instead (-1: no k-th splice)
+SPLICE_S, SPLICE_ID = "noise_splice_s_", "noise_splice_id_"
 
 
 @dataclass(frozen=True)
@@ -317,7 +321,7 @@ def load_campaign(
             raise c.error(
                 "scenarios", "not with scenarios_file (the file's rows are the scenarios)"
             )
-        explicit = _explicit(path, c, explicit_name, mission, dists)
+        explicit = _explicit(path, c, explicit_name, dists, max(1, round(record / dt)) * dt)
         n = len(explicit)
     if scenarios is not None:
         n = min(scenarios, n) if explicit is not None else scenarios
@@ -349,7 +353,7 @@ def load_campaign(
     )
 
 
-def _explicit(path: Path, c: Table, name: str, mission, dists):
+def _explicit(path: Path, c: Table, name: str, dists, block_s: float):
     """The scenarios file of an explicit campaign: Parquet, one row per scenario with
     ``scenario_id`` (unique, >= 0), every sampled column and the start position."""
     import pandas as pd
@@ -366,7 +370,31 @@ def _explicit(path: Path, c: Table, name: str, mission, dists):
     ids = df["scenario_id"]
     if len(df) == 0 or (ids < 0).any() or ids.duplicated().any():
         raise InputError(file, "scenario_id", "needs at least one row and unique ids >= 0")
-    return df[need].reset_index(drop=True)
+    return df[need + _splices(file, df, block_s)].reset_index(drop=True)
+
+
+def _splices(file: Path, df, block_s: float) -> list[str]:
+    """The noise splice columns of an explicit scenarios file (SPLICE_S), checked."""
+    names, last = [], np.full(len(df), -np.inf)
+    for k in range(1, len(df.columns) + 1):
+        at, src = f"{SPLICE_S}{k}", f"{SPLICE_ID}{k}"
+        if at not in df.columns and src not in df.columns:
+            break
+        if at not in df.columns or src not in df.columns:
+            raise InputError(
+                file, at if at not in df.columns else src, "missing: splices come in pairs"
+            )
+        used = df[src].to_numpy() >= 0
+        t = df[at].to_numpy(dtype=np.float64)
+        blocks = t / block_s
+        bad = used & ~((np.abs(blocks - np.round(blocks)) < 1e-6) & (t > last) & (t >= 0))
+        if bad.any():
+            raise InputError(
+                file, at, f"a splice time must be a multiple of {block_s:g} s, after the one before"
+            )
+        last = np.where(used, t, np.inf)
+        names += [at, src]
+    return names
 
 
 def _flown(mission: Mission, ctrl: Table, lf: Table) -> Mission:

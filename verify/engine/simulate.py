@@ -251,10 +251,25 @@ def _scenario_step(carry: Carry, noise: StepNoise, params: SimParams, ctx: Conte
     return Carry(jax.tree.map(keep, new, sim), jax.tree.map(keep, stepped, rec))
 
 
+class SplicedKeys(NamedTuple):
+    """Keys of scenarios whose noise is spliced (falsification's branches, see
+    `verify.engine.campaign.SPLICE_ID`): block b of lane i draws its noise from
+    ``keys[i, j]``, j the number of ``from_block[i]`` at or below b."""
+
+    keys: jax.Array  # [n, S + 1] scenario keys: the scenario's own, then each splice's
+    from_block: jax.Array  # [n, S] int32, increasing; a splice not used: past every block
+
+
+def n_lanes_of(keys) -> int:
+    """Lanes of a batch's keys (plain or spliced)."""
+    return jax.tree.leaves(keys)[0].shape[0]
+
+
 def block_noise(keys, block, steps: int, dtype, vane: bool = False) -> StepNoise:
     """Noise of one block for each scenario: [steps, n] leaves, from the named streams
     (the vane's only where a vane is simulated: the other streams are the same).
-    ``block``: the block's index, one for all or one per scenario ([n])."""
+    ``block``: the block's index, one for all or one per scenario ([n]). ``keys``: [n]
+    keys, or `SplicedKeys`."""
 
     def one(key, block):
         k = {
@@ -277,7 +292,10 @@ def block_noise(keys, block, steps: int, dtype, vane: bool = False) -> StepNoise
             )
         return StepNoise(SensorNoise(gn[0], gn[1], gu, cn, cu), wave, w[0], w[1], vn)
 
-    blocks = jnp.broadcast_to(jnp.asarray(block, jnp.int32), keys.shape[:1])
+    blocks = jnp.broadcast_to(jnp.asarray(block, jnp.int32), (n_lanes_of(keys),))
+    if isinstance(keys, SplicedKeys):
+        source = jnp.sum(blocks[:, None] >= keys.from_block, axis=1)
+        keys = jax.vmap(lambda k, j: k[j])(keys.keys, source)
     return jax.tree.map(lambda a: a.T, jax.vmap(one)(keys, blocks))
 
 
@@ -287,7 +305,7 @@ def _block(carry, keys, params, ctx, block, steps: int, per_step: bool):
     vane = uses_vane(params.controller)
     noise = block_noise(keys, block, steps, carry.sim.boat.x.dtype, vane)
     run = jax.vmap(_scenario_step, in_axes=(0, 0, 0, None, 0))
-    first = jnp.broadcast_to(jnp.asarray(block, jnp.int32) * steps, keys.shape[:1])
+    first = jnp.broadcast_to(jnp.asarray(block, jnp.int32) * steps, (n_lanes_of(keys),))
 
     def body(c, xs):
         n, k = xs
@@ -398,10 +416,30 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None)
     start = jax.tree.map(padded, start)
     sids = np.asarray(cols["scenario_id"], dtype=np.int64)  # the noise comes from the ids
     keys = scenario_keys(campaign.seed, np.concatenate([sids, np.repeat(sids[-1:], pad)]))
+    keys = _spliced(keys, campaign, cols, pad)
     padding = np.arange(n_lanes) >= len(ids)
     params = cast_floats(params, dtype)
     start = cast_floats(start, dtype)
     return keys, params, start, jnp.asarray(padding), cols
+
+
+def _spliced(keys, campaign, cols, pad: int):
+    """The keys as they are, or `SplicedKeys` where ``cols`` has noise splices."""
+    from verify.engine.campaign import SPLICE_ID, SPLICE_S, scenario_keys
+
+    count = sum(1 for k in range(1, 1 + len(cols)) if f"{SPLICE_ID}{k}" in cols)
+    if count == 0:
+        return keys
+    padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad)])  # noqa: E731
+    block_s = campaign.block_steps * campaign.dt_s
+    sources, starts = [keys], []
+    for k in range(1, count + 1):
+        ids = padded(np.asarray(cols[f"{SPLICE_ID}{k}"], np.int64))
+        at = padded(np.asarray(cols[f"{SPLICE_S}{k}"], np.float64))
+        sources.append(scenario_keys(campaign.seed, np.maximum(ids, 0)))
+        never = np.iinfo(np.int32).max
+        starts.append(np.where(ids >= 0, np.round(at / block_s), never).astype(np.int32))
+    return SplicedKeys(jnp.stack(sources, axis=1), jnp.asarray(np.stack(starts, axis=1)))
 
 
 def run_to_end(
@@ -431,7 +469,7 @@ def run_to_end(
     samples, first = [], 0
     horizon_blocks = -(-horizon_steps // steps)
     n_lanes = int(carry.rec.outcome.shape[0])
-    devices = len(keys.sharding.device_set) if compact is not None else 1
+    devices = len(jax.tree.leaves(keys)[0].sharding.device_set) if compact is not None else 1
     index = np.arange(n_lanes)  # the original lane of each lane of the batch now running
     keys0, params0 = keys, params
     full = None  # the whole batch, numpy, once compaction has begun
@@ -498,9 +536,9 @@ def _compact(full, index, carry, keys, params, size: int, n_real: int):
     inert = np.nonzero(outcome != RUNNING)[0][0]
     # the padding lanes are copies of an ended lane: frozen, whatever they compute
     pick = np.concatenate([alive, np.full(size - len(alive), inert)])
-    sharding = keys.sharding
+    sharding = carry.rec.outcome.sharding  # one axis: the lanes'
     at = jnp.asarray(pick)
     new_carry = jax.device_put(jax.tree.map(lambda a: a[pick], full), sharding)
-    new_keys = jax.device_put(keys[at], sharding)
+    new_keys = jax.device_put(jax.tree.map(lambda a: a[at], keys), sharding)
     new_params = jax.device_put(jax.tree.map(lambda a: a[at], params), sharding)
     return full, pick, new_carry, new_keys, new_params
