@@ -101,6 +101,8 @@ def _falsify_table(first, tenth, falsified) -> None:
         f"| {med(f10):.0f} |"
     )
     print(f"| ratio | {med(first) / med(f1):.1f} | {med(tenth) / med(f10):.1f} |\n")
+    again = sum(bool(r.get("reproduced")) for r in falsified if r["failures"])
+    print(f"every failure failed again in its folder's plain run: {again} of {len(falsified)}\n")
 
 
 def _estimate_table(name: str, rows, p: float) -> None:

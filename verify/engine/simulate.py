@@ -427,7 +427,9 @@ def _spliced(keys, campaign, cols, pad: int):
     """The keys as they are, or `SplicedKeys` where ``cols`` has noise splices."""
     from verify.engine.campaign import SPLICE_ID, SPLICE_S, scenario_keys
 
-    count = sum(1 for k in range(1, 1 + len(cols)) if f"{SPLICE_ID}{k}" in cols)
+    count = 0
+    while f"{SPLICE_ID}{count + 1}" in cols:
+        count += 1
     if count == 0:
         return keys
     padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad)])  # noqa: E731

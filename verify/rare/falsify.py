@@ -36,7 +36,7 @@ from verify.rare.space import ProductBeta, Space
 ID_BASE = 1_000_000_000  # search scenarios' ids (their noise), clear of campaigns' own
 ROUND = 64  # scenarios per round: small rounds adapt sooner (64: the engine's lane multiple)
 ELITE = 0.1
-NEAR = 16  # nearest misses kept (distinct lineages)
+NEAR = 8  # nearest misses kept (distinct lineages)
 RETRIES = 0.75  # share of a round that goes to the nearest misses, from the second on
 CHILDREN = 8  # at most this many per nearest miss and round
 LEADS_S = (10.0, 30.0, 60.0, 120.0)  # a branch's fresh noise begins this long before its
