@@ -75,35 +75,37 @@ class Search:
         self.next_id += n
         return ids
 
-    def run(self, u, ids, splices=None) -> pd.DataFrame:
-        """Rows of the scenarios at points ``u`` with noise ``ids`` (and noise splices:
-        columns, see `verify.engine.campaign.SPLICE_S`), with ``closest_s``: when each came
-        nearest to failing (the track sample nearest its closest point to land, or, where
-        arriving late was nearer a failure, to the target)."""
+    def run(self, u, ids, splices=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The scenarios and tracks tables of the scenarios at points ``u`` with noise
+        ``ids`` (and noise splices: columns, see `verify.engine.campaign.SPLICE_S`)."""
         cols = {**self.space.columns(u, ids), **(splices or {})}
         table, tracks, _ = self.engine.run(np.arange(len(ids)), cols=cols)
         self.simulated += len(ids)
-        table, tracks = table.to_pandas(), tracks.to_pandas()
-        m = self.campaign.mission
-        land = table["min_clearance_m"] - m.hull_margin_m <= table["robustness_m"] + 1e-9
-        near = pd.DataFrame(
-            {
-                "scenario_id": table["scenario_id"],
-                "nx": np.where(land, table["min_clearance_x_m"], m.target[0]),
-                "ny": np.where(land, table["min_clearance_y_m"], m.target[1]),
-            }
-        )
-        t = tracks.merge(near, on="scenario_id")
-        t["d"] = np.hypot(t["x_m"] - t["nx"], t["y_m"] - t["ny"])
-        closest = t.loc[t.groupby("scenario_id")["d"].idxmin()].set_index("scenario_id")["t_s"]
-        table["closest_s"] = closest.reindex(table["scenario_id"]).fillna(0.0).to_numpy()
-        return table
+        return table.to_pandas(), tracks.to_pandas()
 
-    def scored(self, u, ids, prop: str, splices=None) -> tuple[pd.DataFrame, np.ndarray]:
-        """The scenarios at points ``u`` of the cube with noise ``ids``: their rows and
-        the robustness searched downhill (negative: a failure)."""
-        table = self.run(u, ids, splices)
-        return table, score(table, prop, self.campaign.mission.hull_margin_m)
+    def scored(self, u, ids, prop: str, splices=None):
+        """The scenarios at points ``u`` of the cube with noise ``ids``: their rows, the
+        robustness searched downhill (negative: a failure) and their tracks."""
+        table, tracks = self.run(u, ids, splices)
+        return table, score(table, prop, self.campaign.mission.hull_margin_m), tracks
+
+
+def closest_times(table: pd.DataFrame, tracks: pd.DataFrame, mission) -> np.ndarray:
+    """When each scenario came nearest to failing (s): the track sample nearest its
+    closest point to land, or, where arriving late was nearer a failure, to the target
+    (0 for a run with no sample)."""
+    land = table["min_clearance_m"] - mission.hull_margin_m <= table["robustness_m"] + 1e-9
+    near = pd.DataFrame(
+        {
+            "scenario_id": table["scenario_id"],
+            "nx": np.where(land, table["min_clearance_x_m"], mission.target[0]),
+            "ny": np.where(land, table["min_clearance_y_m"], mission.target[1]),
+        }
+    )
+    t = tracks.merge(near, on="scenario_id")
+    t["d"] = np.hypot(t["x_m"] - t["nx"], t["y_m"] - t["ny"])
+    closest = t.loc[t.groupby("scenario_id")["d"].idxmin()].set_index("scenario_id")["t_s"]
+    return closest.reindex(table["scenario_id"]).fillna(0.0).to_numpy()
 
 
 @dataclass
@@ -189,9 +191,10 @@ def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=
             else:
                 chains[j] = p.chain
                 u[j] = np.clip(u[j] + rng.normal(0.0, STEP, u[j].shape), 0.0, 1.0)
-        table, rho = search.scored(u, ids, prop, splice_columns(chains, ids, SPLICES))
+        table, rho, tracks = search.scored(u, ids, prop, splice_columns(chains, ids, SPLICES))
+        closest = closest_times(table, tracks, campaign.mission)
         for j in range(n):
-            cand = Candidate(u[j], chains[j], float(rho[j]), float(table["closest_s"].iloc[j]))
+            cand = Candidate(u[j], chains[j], float(rho[j]), float(closest[j]))
             line = cand.lineage
             if rho[j] < 0:
                 failing += 1
