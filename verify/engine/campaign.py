@@ -40,6 +40,16 @@ STREAMS = {"params": 0, "start": 1, "wind": 2, "waves": 3, "gps": 4, "compass": 
 SPLICE_S, SPLICE_ID = "noise_splice_s_", "noise_splice_id_"
 
 
+def splice_pairs(columns) -> list[tuple[str, str]]:
+    """The (time, id) column names of the splices in ``columns``, in order: k = 1, 2, ...
+    while either of the k-th pair is there."""
+    pairs = []
+    while any(f"{c}{len(pairs) + 1}" in columns for c in (SPLICE_S, SPLICE_ID)):
+        k = len(pairs) + 1
+        pairs.append((f"{SPLICE_S}{k}", f"{SPLICE_ID}{k}"))
+    return pairs
+
+
 @dataclass(frozen=True)
 class Dist:
     """A distribution over one quantity: fixed, uniform on [lo, hi], or a uniform choice."""
@@ -376,10 +386,7 @@ def _explicit(path: Path, c: Table, name: str, dists, block_s: float):
 def _splices(file: Path, df, block_s: float) -> list[str]:
     """The noise splice columns of an explicit scenarios file (SPLICE_S), checked."""
     names, last = [], np.full(len(df), -np.inf)
-    for k in range(1, len(df.columns) + 1):
-        at, src = f"{SPLICE_S}{k}", f"{SPLICE_ID}{k}"
-        if at not in df.columns and src not in df.columns:
-            break
+    for at, src in splice_pairs(df.columns):
         if at not in df.columns or src not in df.columns:
             raise InputError(
                 file, at if at not in df.columns else src, "missing: splices come in pairs"

@@ -425,21 +425,19 @@ def prepare_batch(campaign, cm, ids, n_lanes: int, dtype=jnp.float32, cols=None)
 
 def _spliced(keys, campaign, cols, pad: int):
     """The keys as they are, or `SplicedKeys` where ``cols`` has noise splices."""
-    from verify.engine.campaign import SPLICE_ID, SPLICE_S, scenario_keys
+    from verify.engine.campaign import scenario_keys, splice_pairs
 
-    count = 0
-    while f"{SPLICE_ID}{count + 1}" in cols:
-        count += 1
-    if count == 0:
+    pairs = splice_pairs(cols)
+    if not pairs:
         return keys
     padded = lambda a: np.concatenate([a, np.repeat(a[-1:], pad)])  # noqa: E731
     block_s = campaign.block_steps * campaign.dt_s
+    never = np.iinfo(np.int32).max
     sources, starts = [keys], []
-    for k in range(1, count + 1):
-        ids = padded(np.asarray(cols[f"{SPLICE_ID}{k}"], np.int64))
-        at = padded(np.asarray(cols[f"{SPLICE_S}{k}"], np.float64))
+    for time_col, id_col in pairs:
+        ids = padded(np.asarray(cols[id_col], np.int64))
+        at = padded(np.asarray(cols[time_col], np.float64))
         sources.append(scenario_keys(campaign.seed, np.maximum(ids, 0)))
-        never = np.iinfo(np.int32).max
         starts.append(np.where(ids >= 0, np.round(at / block_s), never).astype(np.int32))
     return SplicedKeys(jnp.stack(sources, axis=1), jnp.asarray(np.stack(starts, axis=1)))
 

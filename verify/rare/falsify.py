@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from verify.engine.campaign import SPLICE_ID, SPLICE_S
+from verify.engine.campaign import SPLICE_ID, SPLICE_S, splice_pairs
 from verify.errors import COMMAND_LINE, InputError
 from verify.rare.space import ProductBeta, Space
 
@@ -321,11 +321,7 @@ def _markdown(failures: pd.DataFrame, record: dict) -> str:
 
 def _noise(row: dict) -> str:
     """Where a failure's noise comes from, in words (its splices)."""
-    chain = [
-        (row[f"{SPLICE_S}{k}"], int(row[f"{SPLICE_ID}{k}"]))
-        for k in range(1, SPLICES + 1)
-        if row.get(f"{SPLICE_ID}{k}", -1) >= 0
-    ]
+    chain = [(row[t], int(row[i])) for t, i in splice_pairs(row) if row[i] >= 0]
     if not chain:
         return "its own"
     return ", then ".join(f"from {t:.0f} s id {i}" for t, i in chain)
