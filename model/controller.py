@@ -64,13 +64,16 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   to the old one, the search re-measures its trim (REF) instead of waiting and sweeping.
 * Turning away from irons (``irons_memory``, off by default; 600 s is a good value where
   there is room: `sailverify design` tries it): a boat with no way on (it moved
-  less than the stall check's distance over a stall window, whatever it was doing) lies
-  with its bow near the wind, because only there is the sail slack; its compass heading
-  then is the controller's estimate of where the wind comes from. For ``irons_memory``
-  seconds after that, a turn of more than ``sail_on_course`` whose short way would cross
-  the estimate goes the long way round (a gybe, not a tack): the short way led the boat
-  into irons, and with no water speed the rudder cannot carry it through the wind. A
-  later stall refreshes the estimate. After a stall the sheet is held at
+  less than the stall check's distance over a stall window, whatever it was doing, and
+  its compass turned less than ``irons_clear`` over it) lies with its bow near the wind,
+  because only there is the sail slack; its compass heading then is the controller's
+  estimate of where the wind comes from. (A boat that turned more was spinning on the
+  spot, bearing away from irons or round after it, with its bow anywhere: taking its
+  compass then sent the next turns "away" from a wind 100 degrees off the real one.)
+  For ``irons_memory`` seconds after that, a turn of more than ``sail_on_course`` whose
+  short way would cross the estimate goes the long way round (a gybe, not a tack): the
+  short way led the boat into irons, and with no water speed the rudder cannot carry it
+  through the wind. A later stall refreshes the estimate. After a stall the sheet is held at
   ``irons_sheet`` (0 deg: hauled flat), which bears the bow away (see `sheet_command`),
   until the bow is ``irons_clear`` (45 deg) off the estimate or for one stall window.
   Hauled flat, the sail draws however near the wind the bow lies: a boat that its rudder
@@ -82,7 +85,17 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   And at a heading change (a new site, or a failed check) a heading less than
   ``irons_skip`` (30 deg) from the estimate is skipped: the next one in the list's order
   is taken, unless every heading of the site is that near. ``irons_memory`` 0 turns all
-  three off.
+  three off. With ``irons_tack`` (off by default) the long way round is taken only after
+  a failed tack: a stall while the compass was still off the target (the boat turned
+  toward it and lost its way in the wind), for ``irons_memory`` seconds; until then a
+  turn across the estimate goes the short way, a tack, which loses less ground where the
+  boat has the speed to carry through the wind.
+* Keeping a working heading (``keep_heading``, off by default): at a site change, a boat
+  on course on its heading (compass within ``sail_on_course``) takes the new site's
+  listed heading nearest it, if one is within ``keep_heading``, instead of the list's
+  first: a beat holds its tack across cells rather than trying each cell's first heading
+  (often the one into the wind) again. A mission must be designed for it: the later
+  headings of a list need not be safe from the whole cell.
 * Slow headings (``check_slow``, off by default): the course check also misses when the
   progress along the heading over its window is below ``check_slow`` times the boat's
   best recent speed (the fastest sail trial on any heading, fading exponentially with
@@ -210,6 +223,8 @@ class ControllerParams(NamedTuple):
     check_slow: float = 0.0  # a check also misses below this x the recent best speed (-); 0: off
     fast_memory: float = 600.0  # time constant of that best speed's fading (s, > 0)
     resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
+    keep_heading: float = 0.0  # a new site listing a working heading this near keeps it (rad)
+    irons_tack: float = 0.0  # 1: after a stall, tack first, gybe only after a failed tack; 0: off
 
 
 # The paper's literal controller (`[controller] preset = "paper"`): no hysteresis, no
@@ -224,6 +239,8 @@ PAPER = dict(
     irons_memory=0.0,
     check_slow=0.0,
     resume=0.0,
+    keep_heading=0.0,
+    irons_tack=0.0,
 )
 
 
@@ -254,9 +271,11 @@ class ControllerState(NamedTuple):
     stall_t: jnp.ndarray  # GPS time of the stall check (s)
     stall_x: jnp.ndarray  # fix at the start of the stall window (m)
     stall_y: jnp.ndarray
+    stall_heading: jnp.ndarray  # compass at the start of the stall window (rad)
     rudder_i: jnp.ndarray  # integral of the heading error since the heading change (rad s)
     upwind: jnp.ndarray  # compass at the last stall: where the wind comes from, roughly (rad)
     upwind_age: jnp.ndarray  # time since that stall (s); inf: none yet
+    tack_age: jnp.ndarray  # time since a stall while turning to the target (a failed tack; s)
     bearing_away: jnp.ndarray  # bool: the sheet is at irons_sheet to bear away from it
     fast: jnp.ndarray  # the best trial speed of recent trials, any heading (m/s), fading
     left_site: jnp.ndarray  # int32, the site left at the last site change (NO_SITE: none)
@@ -310,9 +329,11 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         stall_t=zero,
         stall_x=zero,
         stall_y=zero,
+        stall_heading=zero,
         rudder_i=zero,
         upwind=zero,
         upwind_age=zero + jnp.inf,
+        tack_age=zero + jnp.inf,
         bearing_away=izero > 0,
         fast=zero,
         left_site=izero + NO_SITE,
@@ -578,19 +599,35 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     reach = cp.stall_speed * cp.stall_window
     slow = sx * sx + sy * sy < reach * reach
     stalled = slow & on_old
-    no_way = window_due & slow & r.compass_ok
+    # a boat that turned through more than irons_clear in the window was spinning (bearing
+    # away, or round after it), not lying in irons: its compass says nothing of the wind
+    steady = jnp.abs(wrap_pi(r.compass - cs.stall_heading)) <= cp.irons_clear
+    no_way = window_due & slow & r.compass_ok & steady
     upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
     upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
     known = upwind_age < cp.irons_memory
+    # no way on while still turning toward the target: the boat could not tack through
+    # the wind; with irons_tack its next turns across the estimate go the long way round
+    # (gybes) only after such a failure, without it always while the estimate is known
+    failed_tack = no_way & (jnp.abs(wrap_pi(old_target - r.compass)) > cp.sail_on_course)
+    tack_age = jnp.where(failed_tack, 0.0, cs.tack_age + dt).astype(cs.tack_age.dtype)
+    gybing = known & ((cp.irons_tack <= 0.0) | (tack_age < cp.irons_memory))
     clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
     switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
     # back in the site it has just left, the boat takes the heading it held there
     resumed = (cp.resume > 0.0) & (site == cs.left_site)
+    # a new site that lists (near enough) a heading that works keeps it: a beat holds its
+    # tack across cells instead of trying each cell's first heading again
+    gap = jnp.abs(wrap_pi(lookup.headings[at] - old_target))
+    listed = (jnp.arange(gap.shape[-1]) < count) & (gap < cp.keep_heading)
+    kept = site_changed & (cs.site >= 0) & on_old & listed.any()
     heading_idx = jnp.where(
         site_changed,
-        jnp.where(resumed, cs.left_idx, 0),
+        jnp.where(
+            kept, jnp.argmin(jnp.where(listed, gap, jnp.inf)), jnp.where(resumed, cs.left_idx, 0)
+        ),
         jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx),
     ).astype(jnp.int32)
     left_site = jnp.where(site_changed, cs.site, cs.left_site).astype(jnp.int32)
@@ -610,6 +647,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     stall_t = jnp.where(move_stall, 0.0, stall_t)
     stall_x = jnp.where(move_stall, gx, cs.stall_x)
     stall_y = jnp.where(move_stall, gy, cs.stall_y)
+    stall_heading = jnp.where(move_stall & r.compass_ok, r.compass, cs.stall_heading)
 
     # 4. Sail search toward the (possibly new) target.
     target = jnp.where(site >= 0, lookup.headings[at, heading_idx], 0.0).astype(gx.dtype)
@@ -625,7 +663,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     # 5. Rudder: PI on the heading error (the long way round, away from irons); the
     # integral restarts with the heading.
     steering = r.compass_ok & (site >= 0)
-    turn = turn_error(error, r.compass, upwind, known, cp)
+    turn = turn_error(error, r.compass, upwind, gybing, cp)
     integral = jnp.where(restart, 0.0, cs.rudder_i)
     integral = integrate_error(integral, turn, cp, dt, steering).astype(cs.rudder_i.dtype)
     rudder = jnp.where(steering, rudder_law(turn, cp, integral), cs.rudder).astype(cs.rudder.dtype)
@@ -640,9 +678,11 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         stall_t=stall_t.astype(cs.stall_t.dtype),
         stall_x=stall_x,
         stall_y=stall_y,
+        stall_heading=stall_heading.astype(cs.stall_heading.dtype),
         rudder_i=integral,
         upwind=upwind,
         upwind_age=upwind_age,
+        tack_age=tack_age,
         bearing_away=bearing_away,
         left_site=left_site,
         left_idx=left_idx,

@@ -126,9 +126,11 @@ def controller_init(cp):
         "stall_t": 0.0,
         "stall_x": 0.0,
         "stall_y": 0.0,
+        "stall_heading": 0.0,
         "rudder_i": 0.0,
         "upwind": 0.0,
         "upwind_age": math.inf,
+        "tack_age": math.inf,
         "bearing_away": False,
         "fast": 0.0,
         "left_site": -1,
@@ -224,7 +226,10 @@ def controller_step(c, r, table, cp, dt):
     # Course check of the heading held so far.
     switched = False
     grace_over = due = False
-    window_due = no_way = False
+    window_due = no_way = failed_tack = False
+    # the heading held so far (site 0's list before the first site, as the JAX step has it)
+    held = headings[max(old_site, 0)][c_heading_before]
+    on_held = r["compass_ok"] and abs(_wrap(held - r["compass"])) <= cp["sail_on_course"]
     if fix:
         prev = c["check_t"]
         c["check_t"] = prev + dt
@@ -237,9 +242,13 @@ def controller_step(c, r, table, cp, dt):
         sx, sy = gx - c["stall_x"], gy - c["stall_y"]
         limit = cp["stall_speed"] * cp["stall_window"]
         slow = sx * sx + sy * sy < limit * limit
-        no_way = window_due and slow and r["compass_ok"]
+        # turned through more than irons_clear: spinning, not lying in irons
+        steady = abs(_wrap(r["compass"] - c["stall_heading"])) <= cp["irons_clear"]
+        no_way = window_due and slow and r["compass_ok"] and steady
         if no_way:
             c["upwind"] = r["compass"]  # the bow lies near the wind: remember where
+        # no way on while still turning to the target: a tack that failed
+        failed_tack = no_way and not on_held
         on_old = False
         if stall_due and not site_changed and r["compass_ok"]:
             old_heading = headings[old_site][c["heading_idx"]]
@@ -264,12 +273,19 @@ def controller_step(c, r, table, cp, dt):
         # back in the site it has just left: the heading it held there
         resumed = cp["resume"] > 0.0 and site == c["left_site"]
         first = c["left_idx"] if resumed else 0
+        if old_site >= 0 and on_held:
+            # a new site listing (near enough) the heading that works keeps it
+            gaps = [abs(_wrap(h - held)) for h in headings[site]]
+            nearest = min(range(len(gaps)), key=gaps.__getitem__)
+            if gaps[nearest] < cp["keep_heading"]:
+                first = nearest
         c["left_site"], c["left_idx"] = old_site, c["heading_idx"]
         c["heading_idx"] = first
     elif switched:
         c["heading_idx"] = (c["heading_idx"] + 1) % len(headings[site])
     restart = site_changed or switched
     c["upwind_age"] = 0.0 if no_way else c["upwind_age"] + dt
+    c["tack_age"] = 0.0 if failed_tack else c["tack_age"] + dt
     if restart and c["upwind_age"] < cp["irons_memory"]:
         # skip headings near the wind's estimate, in the list's order, unless all are
         hs, first = headings[site], c["heading_idx"]
@@ -286,6 +302,8 @@ def controller_step(c, r, table, cp, dt):
         c["check_x"], c["check_y"] = gx, gy
     if restart or window_due:
         c["stall_t"], c["stall_x"], c["stall_y"] = 0.0, gx, gy
+        if r["compass_ok"]:
+            c["stall_heading"] = r["compass"]
     clear = r["compass_ok"] and abs(_wrap(r["compass"] - c["upwind"])) > cp["irons_clear"]
     c["bearing_away"] = (
         (no_way or c["bearing_away"])
@@ -371,6 +389,7 @@ def controller_step(c, r, table, cp, dt):
         d = _wrap(c["upwind"] - r["compass"])
         if (
             c["upwind_age"] < cp["irons_memory"]
+            and (cp["irons_tack"] <= 0.0 or c["tack_age"] < cp["irons_memory"])
             and d * error >= 0.0
             and abs(d) <= abs(error)
             and abs(error) > cp["sail_on_course"]

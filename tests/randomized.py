@@ -176,10 +176,12 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         stall_t=f(_near(rng, n, cp.stall_window, dt, 0.5, u(0, 1) * cp.stall_window).clip(0.0)),
         stall_x=f(x + rng.normal(0, 30, n)),
         stall_y=f(y + rng.normal(0, 30, n)),
+        stall_heading=f(np.zeros(n)),  # drawn below
         rudder_i=f(rng.normal(0, 0.5, n)),
         upwind=f(np.zeros(n)),  # drawn below
         upwind_age=f(np.zeros(n)),
         bearing_away=np.zeros(n, bool),
+        tack_age=f(np.zeros(n)),  # drawn below
         fast=f(np.zeros(n)),  # these three drawn below
         left_site=np.zeros(n, np.int32),
         left_idx=np.zeros(n, np.int32),
@@ -230,6 +232,22 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         fast=f(np.where(u(0, 1) < 0.2, 0.0, u(0.0, 3.0))),
         left_site=left.astype(np.int32),
         left_idx=(rng.integers(0, 1 << 20, n) % left_count).astype(np.int32),
+    )
+    # drawn last, likewise: the estimate's steadiness, failed tacks, headings kept
+    ctrl = ctrl._replace(
+        # near the heading half of the time: the boat has not turned since the window began
+        stall_heading=f(
+            np.where(
+                u(0, 1) < 0.5,
+                np.asarray(boat.theta) + rng.normal(0, 0.5, n),
+                u(-math.pi, math.pi),
+            )
+        ),
+        tack_age=f(np.where(u(0, 1) < 0.3, np.inf, near_end)),
+    )
+    cp = cp._replace(
+        keep_heading=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 1.0))),
+        irons_tack=f(rng.choice([0.0, 1.0], n)),
     )
     state = state._replace(ctrl=ctrl)
     params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)

@@ -232,3 +232,82 @@ def test_a_site_with_its_own_margin_is_held_that_far_past_its_edge():
     assert left_at(None) == 508.0
     assert left_at([np.nan, 40.0]) == 508.0  # site 1's margin is not site 0's
     assert left_at([300.0, np.nan]) == 652.0
+
+
+IRONS = CP._replace(irons_memory=F(600.0))
+
+
+def _lying_still(compass_at):
+    """A boat at rest at (0, 0) for one stall window (30 s), the compass at tick k being
+    ``compass_at(k)``: the estimate of the wind after it, or None (none taken)."""
+    s = controller_init(F(0.0), IRONS)._replace(site=jnp.int32(0))
+    for k in range(30):  # the window ends at the 30th fix
+        s, _ = tick(s, reading(0.0, 0.0, compass=compass_at(k)), LOOKUP, IRONS, 1.0)
+    return float(s.upwind) if float(s.upwind_age) < 600.0 else None
+
+
+def test_a_boat_at_rest_with_a_steady_compass_gives_the_wind_estimate_a_spinning_one_not():
+    """No way on over a stall window: a bow that stayed put lies near the wind, its
+    compass is the estimate; a boat spinning on the spot (4 deg/s, as after bearing away
+    from irons with the sheet flat) is just as slow, but its compass says nothing of the
+    wind (taking it sent the next turns away from a wind 100 deg off the real one)."""
+    assert _lying_still(lambda k: 0.3 + 0.002 * k) == pytest.approx(0.3 + 0.002 * 29)
+    assert _lying_still(lambda k: 0.3 + math.radians(4.0) * k) is None
+
+
+def _rudder_across_the_wind(cp, tack_age):
+    """The rudder for a turn from compass -0.5 rad to north (pi/2, site 0's second
+    heading) whose short way passes the wind's estimate, east (0), stalled in 10 s ago:
+    +rudder_max is the long way round (clockwise in the math convention), - the short."""
+    s = controller_init(F(0.0), cp)._replace(
+        site=jnp.int32(0),
+        heading_idx=jnp.int32(1),
+        upwind=F(0.0),
+        upwind_age=F(10.0),
+        tack_age=F(tack_age),
+    )
+    _, o = tick(s, reading(0.0, 0.0, compass=-0.5), LOOKUP, cp, 1.0)
+    return float(o.commands.rudder) / float(cp.rudder_max)
+
+
+def test_a_turn_across_the_wind_gybes_or_tacks_first_with_irons_tack():
+    assert _rudder_across_the_wind(IRONS, math.inf) == 1.0  # the long way: a gybe
+    tack_first = IRONS._replace(irons_tack=F(1.0))
+    assert _rudder_across_the_wind(tack_first, math.inf) == -1.0  # a tack
+    assert _rudder_across_the_wind(tack_first, 10.0) == 1.0  # after a failed tack: a gybe
+
+
+def test_a_stall_while_still_turning_to_the_target_is_a_failed_tack():
+    def tack_age(compass):  # at rest for a stall window, the target north (pi/2)
+        s = controller_init(F(0.0), IRONS)._replace(site=jnp.int32(0), heading_idx=jnp.int32(1))
+        for _ in range(30):
+            s, _ = tick(s, reading(0.0, 0.0, compass=compass), LOOKUP, IRONS, 1.0)
+        return float(s.tack_age)
+
+    assert tack_age(0.2) == 0.0  # stopped 78 deg short of the target: the tack failed
+    assert tack_age(math.pi / 2 - 0.1) == math.inf  # stalled on the heading itself
+
+
+def test_a_boat_on_course_keeps_its_heading_in_a_new_site_that_lists_it():
+    """Site 1 lists south, then north + 6 deg, then east. A boat on course north in site 0
+    (its second heading) that crosses into site 1 takes north + 6 deg with keep_heading 20
+    deg; without it, or off course, the list's first as on any site change."""
+    lk = make_lookup(
+        LOOKUP.points,
+        [[0.0, math.pi / 2, math.pi], [-math.pi / 2, math.pi / 2 + 0.1, 0.0]],
+        [3, 3],
+        F,
+    )
+
+    def first_in_site_1(cp, compass):
+        s = controller_init(F(0.0), cp)._replace(site=jnp.int32(0), heading_idx=jnp.int32(1))
+        s, _ = tick(s, reading(0.0, 0.0, compass=compass), lk, cp, 1.0)
+        s, o = tick(s, reading(1000.0, 0.0, compass=compass), lk, cp, 1.0)
+        assert int(o.site) == 1 and bool(o.site_changed)
+        return int(o.heading_idx)
+
+    keep = CP._replace(keep_heading=F(math.radians(20.0)))
+    assert first_in_site_1(keep, math.pi / 2) == 1
+    assert first_in_site_1(CP, math.pi / 2) == 0
+    assert first_in_site_1(keep, 0.0) == 0  # off course: not a heading that works
+    assert first_in_site_1(keep._replace(keep_heading=F(math.radians(5.0))), math.pi / 2) == 0

@@ -56,7 +56,9 @@ typedef struct {
     float fit_n, fit_t, fit_tt, fit_p, fit_tp;
     float check_t, check_x, check_y, rudder;
     float off_course_t, stall_t, stall_x, stall_y, rudder_i;
+    float stall_heading; /* compass at the start of the stall window (rad) */
     float upwind, upwind_age; /* compass at the last stall (rad), time since (s) */
+    float tack_age; /* time since a stall while turning to the target: a failed tack (s) */
     int32_t bearing_away;     /* nonzero: the sheet is at SV_IRONS_SHEET to bear away */
     float fast;               /* best recent trial speed, any heading (m/s), fading */
     int32_t left_site, left_idx; /* the site left last, and the heading held there */
@@ -152,9 +154,11 @@ void sv_init(sv_state *s)
     s->stall_t = 0.0f;
     s->stall_x = 0.0f;
     s->stall_y = 0.0f;
+    s->stall_heading = 0.0f;
     s->rudder_i = 0.0f;
     s->upwind = 0.0f;
     s->upwind_age = INFINITY;
+    s->tack_age = INFINITY;
     s->bearing_away = 0;
     s->fast = 0.0f;
     s->left_site = SV_NO_SITE;
@@ -220,7 +224,11 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const float old_error = wrap_pi(old_target - in->compass);
     const int on_old = in->compass_ok != 0 && fabsf(old_error) <= SV_SAIL_ON_COURSE;
     const int stalled = slow && on_old;
-    const int no_way = window_due && slow && in->compass_ok != 0;
+    /* turned through more than irons_clear: spinning, not lying in irons */
+    const int steady = fabsf(wrap_pi(in->compass - c.stall_heading)) <= SV_IRONS_CLEAR;
+    const int no_way = window_due && slow && in->compass_ok != 0 && steady;
+    /* no way on while still turning to the target: a tack that failed */
+    s->tack_age = (no_way && !on_old) ? 0.0f : c.tack_age + dt;
     s->upwind = no_way ? in->compass : c.upwind;
     s->upwind_age = no_way ? 0.0f : c.upwind_age + dt;
     const int clear = in->compass_ok != 0
@@ -232,6 +240,21 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     if (site_changed) {
         /* back in the site it has just left: the heading it held there */
         heading_idx = (SV_RESUME > 0.0f && site == c.left_site) ? c.left_idx : 0;
+        if (c.site >= 0 && on_old) {
+            /* a new site listing (near enough) the heading that works keeps it */
+            int32_t nearest = 0;
+            float gap = INFINITY;
+            for (int32_t k = 0; k < sv_counts[at]; ++k) {
+                const float g = fabsf(wrap_pi(sv_headings[at][k] - old_target));
+                if (g < gap) {
+                    gap = g;
+                    nearest = k;
+                }
+            }
+            if (gap < SV_KEEP_HEADING) {
+                heading_idx = nearest;
+            }
+        }
         s->left_site = c.site;
         s->left_idx = c.heading_idx;
     } else if (switched) {
@@ -264,6 +287,9 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     if (restart || window_due) {
         s->stall_x = gx;
         s->stall_y = gy;
+        if (in->compass_ok) {
+            s->stall_heading = in->compass;
+        }
     }
 
     /* 4. Sail search toward the (possibly new) target. */
@@ -362,7 +388,9 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     float integral = restart ? 0.0f : c.rudder_i;
     if (in->compass_ok && site >= 0) {
         const float d = wrap_pi(s->upwind - in->compass);
-        const int away = s->upwind_age < SV_IRONS_MEMORY && d * error >= 0.0f
+        const int away = s->upwind_age < SV_IRONS_MEMORY
+            && (SV_IRONS_TACK <= 0.0f || s->tack_age < SV_IRONS_MEMORY)
+            && d * error >= 0.0f
             && fabsf(d) <= fabsf(error) && fabsf(error) > SV_SAIL_ON_COURSE;
         const float turn = away ? (error >= 0.0f ? error - SV_TWO_PI : error + SV_TWO_PI) : error;
         const float grown = integral + turn * dt;
@@ -429,6 +457,8 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_SAIL_KEEP {_f(cp.sail_keep)}",
         f"#define SV_RUDDER_KI {_f(cp.rudder_ki)}",
         f"#define SV_IRONS_MEMORY {_f(cp.irons_memory)}",
+        f"#define SV_KEEP_HEADING {_f(cp.keep_heading)}",
+        f"#define SV_IRONS_TACK {_f(cp.irons_tack)}",
         f"#define SV_IRONS_SHEET {_f(cp.irons_sheet)}",
         f"#define SV_IRONS_CLEAR {_f(cp.irons_clear)}",
         f"#define SV_IRONS_SKIP {_f(cp.irons_skip)}",

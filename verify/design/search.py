@@ -75,6 +75,12 @@ CONTROLLER_TRIES = (
     # in every run of its sweep with these and a 200 m margin)
     {"check_slow": 0.4, "resume": 1.0},
     {"site_margin": 200.0},
+    # after a stall, tack first and gybe only after a failed tack (on the shipped Brest
+    # mission: more arrivals, and more collisions at the end of long beats)
+    {"irons_memory": 600.0, "irons_tack": 1.0},
+    # a beat holds its tack across cells (on open water with flank sites it more than
+    # doubled the arrivals in a head wind; on lists not made for it, collisions)
+    {"keep_heading": math.radians(20.0)},
 )
 MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes cost compile time)
 # A change is kept only when it lowers the training cost (summed over the training
