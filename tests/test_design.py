@@ -102,6 +102,8 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     changed = {ch["site"]: ch["change"] for ch in report["changes"]}
     assert changed["D22"].startswith("headings [180, 160, 200] ->")
     assert "D22: headings" in err  # printed site by site
+    # its headings into the rock were replaced before the search (safe ones in their place)
+    assert "repair: D22: [180, 160, 200] -> " in err and "a heading that can reach land" in err
     # the sites that were fine are kept as they were
     kept = [name for name, ch in changed.items() if ch == "unchanged"]
     assert len(kept) >= 50
@@ -276,6 +278,38 @@ def test_a_list_whose_every_heading_is_safe_comes_before_a_better_one_that_is_no
     every, worth = _every_list(hs)
     assert safe[every[np.argmax(worth)]].min() < SAFE_LISTED
     assert w[0] < worth.max()
+
+
+def test_a_heading_that_can_reach_the_shore_is_replaced_in_its_place_by_the_best_safe_one():
+    """A cell whose shore lies north: the list [90, 200, 0] ends on a heading safe from 60
+    % of the cell (a boat can end on any heading, and the course check passes one that
+    makes way all the way to the shore). It becomes [90, 200, X]: the first two kept, X
+    safe, 30 deg or more from them, every wind still with a sailable heading, and the
+    best such X by the list's worth (found here by brute force); a list of safe headings,
+    and one whose unsafe heading no safe one can replace, stay as they are."""
+    import numpy as np
+
+    from verify.design.layout import HEADING_STEP_DEG, SAFE_LISTED, list_worth, safer_list
+
+    h = np.arange(0.0, 360.0, HEADING_STEP_DEG)
+    north = np.abs((h + 180.0) % 360.0 - 180.0) <= 30.0
+    safe = np.where(north, 0.6, 1.0)
+    hs, _ = _scores(safe)
+    out = safer_list(hs, [90.0, 200.0, 0.0])
+    assert out[:2] == [90.0, 200.0] and safe[int(out[2] / HEADING_STEP_DEG)] >= SAFE_LISTED
+    assert hs.sailable[[9, 20, int(out[2] / HEADING_STEP_DEG)]].any(axis=0).all()
+    fits = [
+        c
+        for c in range(len(h))
+        if safe[c] >= SAFE_LISTED
+        and min(abs((h[c] - 90.0 + 180) % 360 - 180), abs((h[c] - 200.0 + 180) % 360 - 180)) >= 30
+        and hs.sailable[[9, 20, c]].any(axis=0).all()
+    ]
+    worth = list_worth(hs, np.array([[9, 20, c] for c in fits]))
+    assert out[2] == h[fits[int(np.argmax(worth))]]
+    assert safer_list(hs, [90.0, 200.0, 320.0]) == [90.0, 200.0, 320.0]
+    hemmed, _ = _scores(np.where(h == 0.0, 0.6, 0.0))  # nothing safe to put in its place
+    assert safer_list(hemmed, [90.0, 200.0, 0.0]) == [90.0, 200.0, 0.0]
 
 
 def test_a_list_with_a_sailable_heading_in_every_wind_comes_first():

@@ -305,7 +305,16 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
     why = kept_reasons(m.path, names)
-    plan = new_plan(sailor, points, given, fixed, given_why=why, given_margins=_margins(m))
+    # a failing site whose list can sail onto land from part of its cell gets that heading
+    # replaced first, in its place (a boat can end on any heading of its list, and the
+    # course check passes one that makes way all the way to the shore)
+    safer = sailor.safer(points, given, [int(i) for i in np.nonzero(~fixed)[0]])
+    for i, new in safer.items():
+        log(f"repair: {names[i]}: {_fmt(given[i])} -> {_fmt(new)}: a heading that can reach land")
+    start = [safer.get(i, g) for i, g in enumerate(given)]
+    # a site's own margin was chosen for the list it came with
+    margins = [None if i in safer else mg for i, mg in enumerate(_margins(m))]
+    plan = new_plan(sailor, points, start, fixed, given_why=why, given_margins=margins)
     # headings first; splitting only once no heading change helps (Search.run's order)
     return search.run(plan), fixed, failed
 

@@ -298,6 +298,38 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     return hs.headings_deg[idx[top]], w[top]
 
 
+def safer_list(hs: HeadingScores, headings_deg, min_gap_deg: float = 30.0):
+    """The list ``headings_deg`` (compass deg) with each heading that can reach land from
+    more than a tenth of the cell (safe < `SAFE_LISTED`; a boat can end on any heading of
+    its list, and the course check passes a heading that makes way all the way to the
+    shore) replaced, in its place in the order, by the candidate heading safe from the
+    cell that makes the list worth most, at least ``min_gap_deg`` from the others, the list
+    keeping a sailable heading in every wind that it had one for. Returns the list (the
+    same one where nothing is unsafe or no safe heading fits)."""
+    step = hs.headings_deg[1] - hs.headings_deg[0]
+    index = lambda h: int(round(h / step)) % len(hs.headings_deg)  # noqa: E731
+    idx = [index(h) for h in headings_deg]
+    covered = hs.sailable[idx].any(axis=0)
+    for k in range(len(idx)):
+        if hs.safe[idx[k]] >= SAFE_LISTED:
+            continue
+        others = [j for m, j in enumerate(idx) if m != k]
+        best, worth = None, -np.inf
+        for c in np.nonzero(hs.safe >= SAFE_LISTED)[0]:
+            gaps = np.abs(bearing_offset(hs.headings_deg[c], hs.headings_deg[others]))
+            if len(others) and gaps.min() < min_gap_deg:
+                continue
+            trial = idx[:k] + [int(c)] + idx[k + 1 :]
+            if (covered & ~hs.sailable[trial].any(axis=0)).any():
+                continue  # a wind the list could sail in would have no heading left
+            w = float(list_worth(hs, np.array([trial]))[0])
+            if w > worth:
+                best, worth = int(c), w
+        if best is not None:
+            idx[k] = best
+    return [float(hs.headings_deg[j]) for j in idx]
+
+
 # two lists steer alike unless, for this many winds of the grid, their headings are this
 # far apart (or one list has a sailable heading and the other none)
 DISTINCT_WINDS = 6

@@ -167,16 +167,31 @@ class Sailor:
         """Shore-weighted water distance from the start to the target (m; inf: none)."""
         return float(self.to_target.at(*self.cm.mission.start))
 
-    def options(self, points, sites=None):
-        """Candidate heading lists of ``sites`` (default all) of ``points``."""
+    def _scores(self, points, sites):
+        """`layout.HeadingScores` of each of ``sites`` (default all) of ``points``."""
         owner = L.owners(points, self.clear)
-        out = []
         for i in range(len(points)) if sites is None else sites:
-            hs = L.heading_scores(
+            yield L.heading_scores(
                 self.cm, i, points, owner, self.clear, self.to_target, self.no_go_deg, self.speed
             )
+
+    def options(self, points, sites=None):
+        """Candidate heading lists of ``sites`` (default all) of ``points``."""
+        out = []
+        for hs in self._scores(points, sites):
             lists, _ = L.best_lists(hs, ALTERNATIVES)
             out.append([[float(h) for h in row] for row in lists])
+        return out
+
+    def safer(self, points, lists, sites) -> dict:
+        """{site: its list made safe (`layout.safer_list`)} for those of ``sites`` whose
+        list (``lists[site]``, compass deg) has a heading that can reach land from more
+        than a tenth of its cell and a safe one to put in its place."""
+        out = {}
+        for i, hs in zip(sites, self._scores(points, sites), strict=True):
+            new = L.safer_list(hs, lists[i])
+            if new != [float(h) for h in lists[i]]:
+                out[i] = new
         return out
 
 
