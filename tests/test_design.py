@@ -678,3 +678,43 @@ def test_a_heading_change_that_helps_only_the_boats_it_was_chosen_on_is_not_kept
         assert len(cost) == (4 if held_out else 8)
         out, *_ = search._heading_round(plan, cost, res, {})
         assert (out.choice[0] == 1) == kept, (held_out, helped)
+
+
+def test_the_kept_lists_that_can_reach_land_are_the_ones_made_safe(tmp_path):
+    """On the tiny bay designed mission with D22's list turned into the rock south of it
+    ([180, 160, 200], the repair test's defect), `Sailor.safer` (the first step of repair
+    for failing sites and of design for kept ones) changes only lists with a heading that
+    can reach land from more than a tenth of the cell, D22 among them, and in each only
+    such headings, each replaced by a safe one."""
+    import numpy as np
+
+    from verify.design import layout as L
+    from verify.design.search import Sailor
+    from verify.missions.mission import compile_mission
+
+    text = (FIXTURE / "mission.toml").read_text()
+    (tmp_path / "mission.toml").write_text(text.replace(GOOD, DEFECT))
+    (tmp_path / "island.geojson").write_text((FIXTURE / "island.geojson").read_text())
+    m = load_mission(tmp_path / "mission.toml")
+    sailor = Sailor(compile_mission(m))
+    points = np.array([s.point for s in m.sites], float)
+    lists = [list(s.headings_deg) for s in m.sites]
+    names = [s.name for s in m.sites]
+    safer = sailor.safer(points, lists, range(len(points)))
+    assert "D22" in [names[k] for k in safer]
+    owner = L.owners(points, sailor.clear)
+    for k, new in safer.items():
+        hs = L.heading_scores(
+            sailor.cm,
+            k,
+            points,
+            owner,
+            sailor.clear,
+            sailor.to_target,
+            sailor.no_go_deg,
+            sailor.speed,
+        )
+        safe = {h: hs.safe[int(round(h / L.HEADING_STEP_DEG)) % 36] for h in hs.headings_deg}
+        for old, h in zip(lists[k], new, strict=True):
+            assert h == old or (safe[old] < L.SAFE_LISTED and safe[h] >= L.SAFE_LISTED)
+        assert new != lists[k]

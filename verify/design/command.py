@@ -217,7 +217,7 @@ def design(
     points, spacing = default_spacing(sailor, campaign, MAX_SITES)
     given_names = None
     given_lists = None
-    replaced = []
+    replaced, safer = [], {}
     if m.sites:  # the input's sites are the starting point: kept, the new ones added
         given_names = [s.name for s in m.sites]
         given_lists, replaced = input_lists(m, sailor.no_go_deg)
@@ -225,6 +225,15 @@ def design(
         far = [p for p in points if np.min(np.hypot(*(mine - p).T)) > 0.5 * spacing]
         points = np.vstack([mine, np.array(far).reshape(-1, 2)])
         given_lists += [None] * (len(points) - len(mine))
+        # a kept list with a heading that can reach land from part of its cell: made safe
+        kept = [k for k, g in enumerate(given_lists) if g is not None]
+        safer = sailor.safer(points, given_lists, kept)
+        for k, new in safer.items():
+            log(
+                f"design: {given_names[k]}: {_fmt(given_lists[k])} -> {_fmt(new)}: a heading "
+                "that can reach land"
+            )
+            given_lists[k] = new
     log(
         f"design: {m.name}: {len(points)} sites (route spacing {spacing:.0f} m, route "
         f"{sailor.route_length() / 1000:.1f} km shore-weighted), training on "
@@ -232,7 +241,11 @@ def design(
         f"{FOCUSED_SCENARIOS} of a pilot of {PILOT_SCENARIOS}"
     )
     why = None if given_names is None else kept_reasons(m.path, given_names)
-    plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m))
+    for k, new in safer.items():
+        why[k] = _made_safe(why[k], m.sites[k].headings_deg, new)
+    # a site's own margin was chosen for the list it came with
+    margins = [None if k in safer else mg for k, mg in enumerate(_margins(m))]
+    plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=margins)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log, **_FOCUS)
@@ -263,6 +276,12 @@ def design(
                 + ", ".join(given_names[k] for k in replaced)
                 + ": the input's left a wind without a sailable heading."
             )
+        if safer:
+            header.append(
+                "A heading replaced in the lists of "
+                + ", ".join(given_names[k] for k in sorted(safer))
+                + ": it could reach land from part of the cell."
+            )
     _write(out, campaign, cm, plan, names, header, f"the campaign of {campaign.path}, designed")
     result, _ = _validate(out, log, quiet)
     report = _report_head("design", campaign, search_seed, budget_minutes, spent, judge, search)
@@ -278,6 +297,12 @@ _FOCUS = {
     "focused_size": FOCUSED_SCENARIOS,
     "holdout_size": HOLDOUT_SCENARIOS,
 }
+
+
+def _made_safe(why: str, old, new) -> str:
+    """A kept site's comment, saying which of its headings were replaced, and why."""
+    gone = [h for h, n in zip(old, new, strict=True) if h != n]
+    return f"{why}; {_fmt(gone)} replaced: could reach land from part of the cell"
 
 
 def _margins(mission) -> list:
@@ -311,6 +336,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
     safer = sailor.safer(points, given, [int(i) for i in np.nonzero(~fixed)[0]])
     for i, new in safer.items():
         log(f"repair: {names[i]}: {_fmt(given[i])} -> {_fmt(new)}: a heading that can reach land")
+        why[i] = _made_safe(why[i], given[i], new)
     start = [safer.get(i, g) for i, g in enumerate(given)]
     # a site's own margin was chosen for the list it came with
     margins = [None if i in safer else mg for i, mg in enumerate(_margins(m))]
