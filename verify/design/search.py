@@ -76,7 +76,8 @@ CONTROLLER_TRIES = (
     {"check_slow": 0.4, "resume": 1.0},
     {"site_margin": 200.0},
     # after a stall, tack first and gybe only after a failed tack (on the shipped Brest
-    # mission: more arrivals, and more collisions at the end of long beats)
+    # mission with its lists made safe, 89.7 % arrival against 88.3 % and no collisions;
+    # on lists with headings that reach land, the beats it keeps going end on the shore)
     {"irons_memory": 600.0, "irons_tack": 1.0},
     # a beat holds its tack across cells (on open water with flank sites it more than
     # doubled the arrivals in a head wind; on lists not made for it, collisions)
