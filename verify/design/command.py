@@ -243,9 +243,7 @@ def design(
     why = None if given_names is None else kept_reasons(m.path, given_names)
     for k, new in safer.items():
         why[k] = _made_safe(why[k], m.sites[k].headings_deg, new)
-    # a site's own margin was chosen for the list it came with
-    margins = [None if k in safer else mg for k, mg in enumerate(_margins(m))]
-    plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=margins)
+    plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m, safer))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log, **_FOCUS)
@@ -305,9 +303,11 @@ def _made_safe(why: str, old, new) -> str:
     return f"{why}; {_fmt(gone)} replaced: could reach land from part of the cell"
 
 
-def _margins(mission) -> list:
-    """The input mission's own site margins (m, or None), in its sites' order."""
-    return [s.margin_m for s in mission.sites]
+def _margins(mission, replaced=()) -> list:
+    """The input mission's own site margins (m, or None), in its sites' order; None for
+    the sites (indices) in ``replaced``, whose list changed: a margin was chosen for the
+    list it came with."""
+    return [None if k in replaced else s.margin_m for k, s in enumerate(mission.sites)]
 
 
 def _repair_search(search, sailor, probe, points, given, names, m, log):
@@ -338,9 +338,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         log(f"repair: {names[i]}: {_fmt(given[i])} -> {_fmt(new)}: a heading that can reach land")
         why[i] = _made_safe(why[i], given[i], new)
     start = [safer.get(i, g) for i, g in enumerate(given)]
-    # a site's own margin was chosen for the list it came with
-    margins = [None if i in safer else mg for i, mg in enumerate(_margins(m))]
-    plan = new_plan(sailor, points, start, fixed, given_why=why, given_margins=margins)
+    plan = new_plan(sailor, points, start, fixed, given_why=why, given_margins=_margins(m, safer))
     # headings first; splitting only once no heading change helps (Search.run's order)
     return search.run(plan), fixed, failed
 
