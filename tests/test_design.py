@@ -702,19 +702,9 @@ def test_the_kept_lists_that_can_reach_land_are_the_ones_made_safe(tmp_path):
     names = [s.name for s in m.sites]
     safer = sailor.safer(points, lists, range(len(points)))
     assert "D22" in [names[k] for k in safer]
-    owner = L.owners(points, sailor.clear)
     for k, new in safer.items():
-        hs = L.heading_scores(
-            sailor.cm,
-            k,
-            points,
-            owner,
-            sailor.clear,
-            sailor.to_target,
-            sailor.no_go_deg,
-            sailor.speed,
-        )
-        safe = {h: hs.safe[int(round(h / L.HEADING_STEP_DEG)) % 36] for h in hs.headings_deg}
+        hs = next(sailor._scores(points, [k]))
+        safe = dict(zip(hs.headings_deg, hs.safe, strict=True))
         for old, h in zip(lists[k], new, strict=True):
             assert h == old or (safe[old] < L.SAFE_LISTED and safe[h] >= L.SAFE_LISTED)
         assert new != lists[k]

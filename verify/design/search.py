@@ -151,6 +151,7 @@ class Sailor:
         self.clear = L.clearance(cm)
         self.speed = L.polar_speed(m)
         self._geometry = (None, None)  # (points' bytes, their `layout.Margins`)
+        self._scored = (None, {})  # (points' bytes, {site: its `layout.HeadingScores`})
         cp = m.controller
         self.no_go_deg = math.degrees(
             no_go_angle(1.0, m.boat, cp.rudder_max, cp.sheet_min, cp.sheet_max)
@@ -169,12 +170,28 @@ class Sailor:
         return float(self.to_target.at(*self.cm.mission.start))
 
     def _scores(self, points, sites):
-        """`layout.HeadingScores` of each of ``sites`` (default all) of ``points``."""
-        owner = L.owners(points, self.clear)
+        """`layout.HeadingScores` of each of ``sites`` (default all) of ``points`` (those
+        of the last points scored are kept: `safer` and then `options` score the same
+        sites of one plan, a few tenths of a second each)."""
+        key = np.asarray(points, float).tobytes()
+        if self._scored[0] != key:
+            self._scored = (key, {})
+        done = self._scored[1]
+        owner = None
         for i in range(len(points)) if sites is None else sites:
-            yield L.heading_scores(
-                self.cm, i, points, owner, self.clear, self.to_target, self.no_go_deg, self.speed
-            )
+            if i not in done:
+                owner = L.owners(points, self.clear) if owner is None else owner
+                done[i] = L.heading_scores(
+                    self.cm,
+                    i,
+                    points,
+                    owner,
+                    self.clear,
+                    self.to_target,
+                    self.no_go_deg,
+                    self.speed,
+                )
+            yield done[i]
 
     def options(self, points, sites=None):
         """Candidate heading lists of ``sites`` (default all) of ``points``."""
