@@ -296,18 +296,12 @@ DEFAULT_SPEEDS = (0.25, 0.35, 0.45)  # m/s: the shipped campaigns' range
 START_HEADINGS = (0.0, 90.0, 180.0, 270.0)  # compass bearings the sweep also starts from
 
 
-def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, dt=0.1):
-    """Deterministic engine runs from the start for each wind direction, wind speed and
-    start heading (the mission's and the four cardinal ones: a boat is put in the water
-    pointing anywhere, head to wind included), each for ``SWEEP_HORIZON_FACTOR`` ideal
-    times (at most ``horizon_max_s``). Each failed run carries its cause."""
-    import jax
-
-    from verify.engine import simulate as E
+def sweep_scenarios(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, dt=0.1):
+    """The sweep's runs as scenarios: (campaign, columns), one run for each wind
+    direction, wind speed and start heading (the mission's and the four cardinal ones: a
+    boat is put in the water pointing anywhere, head to wind included), no waves, no
+    noise, each with ``SWEEP_HORIZON_FACTOR`` ideal times (at most ``horizon_max_s``)."""
     from verify.engine.campaign import Campaign, _default_start_heading
-    from verify.engine.causes import classify
-    from verify.engine.ideal import Polar, water_route
-    from verify.engine.runner import horizons
 
     m = cm.mission
     winds = np.arange(0.0, 360.0, wind_step_deg)
@@ -349,6 +343,28 @@ def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400
         "audit", m.path, m, n, 0, horizon_max_s, dt, n, 10.0, {}, m.sha256,
         horizon_factor=SWEEP_HORIZON_FACTOR,
     )  # fmt: skip
+    return campaign, cols
+
+
+def head_to_wind(start_heading_deg, wind_from_deg, no_go_deg):
+    """Whether a run starts inside the no-go zone (with no waves it stays in irons
+    whatever the controller does: the audit excuses such runs when they do)."""
+    return _angle_diff(start_heading_deg, wind_from_deg) < no_go_deg
+
+
+def wind_sweep(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, dt=0.1):
+    """Deterministic engine runs of `sweep_scenarios`; each failed run carries its cause."""
+    import jax
+
+    from verify.engine import simulate as E
+    from verify.engine.causes import classify
+    from verify.engine.ideal import Polar, water_route
+    from verify.engine.runner import horizons
+
+    m = cm.mission
+    campaign, cols = sweep_scenarios(cm, wind_step_deg, speeds, horizon_max_s, dt)
+    n = campaign.scenarios
+    w, a, h = (cols[k] for k in ("wind_from_deg", "wind_speed_mps", "start_heading_deg"))
     lanes = E.lanes(n)
     ctx = E.make_context(cm, dt, campaign.horizon_steps)
     keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(n), lanes, cols=cols)
@@ -413,7 +429,7 @@ def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, s
         for r in runs:
             r["excused"] = bool(
                 r["cause"] == "in_irons"
-                and _angle_diff(r["start_heading_deg"], r["wind_from_deg"]) < nogo
+                and head_to_wind(r["start_heading_deg"], r["wind_from_deg"], nogo)
             )
         result["sweep"] = runs
         arrived = [r for r in runs if r["outcome"] == "reached" or r["excused"]]

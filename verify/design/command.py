@@ -28,6 +28,10 @@ FOCUSED_SCENARIOS = 128
 # held out from the choice (`Search._confirmed`)
 HOLDOUT_SCENARIOS = 128
 MAX_SITES = 150
+# the share of the time left after the controller round for the heading rounds on the
+# audit's deterministic sweep (the noisy rounds after them had the rest): on Brest the
+# noisy rounds of two design runs kept no change (none confirmed on held-out scenarios)
+SWEEP_SHARE = 0.6
 # training horizons are at most this many ideal times (a fair horizon's own factor when
 # lower): a run lasts as long as its slowest boat, and a boat that needs more is late
 TRAINING_HORIZON_FACTOR = 3.0
@@ -119,6 +123,42 @@ def _judge(cm, campaign, seed: int, n: int):
     return Judge(cm, train, sample_columns(train, np.arange(n)))
 
 
+def _sweep(cm, campaign, sailor, log):
+    """Heading rounds on the audit's deterministic sweep at the campaign's wind speeds
+    (`verify.design.sweep_rounds`), on the wind directions the campaign draws, without
+    the runs that start head to wind (they stay in irons whatever the headings; the audit
+    excuses them)."""
+    from verify.analysis.audit import head_to_wind, sweep_scenarios, sweep_speeds
+    from verify.design.evaluate import Judge
+    from verify.design.sweep_rounds import SweepRounds
+
+    sweep, cols = sweep_scenarios(cm, speeds=sweep_speeds(campaign)[0])
+    judge = Judge(cm, sweep, cols)
+    w = cols["wind_from_deg"]
+    rows = np.nonzero(
+        ~head_to_wind(cols["start_heading_deg"], w, sailor.no_go_deg) & _drawn(campaign, w)
+    )[0]
+    if not len(rows):
+        return None
+    judge.focus(rows, np.ones(len(rows)))
+    return SweepRounds(judge, log, sailor)
+
+
+def _drawn(campaign, wind_from_deg) -> np.ndarray:
+    """Whether each wind direction (deg) is one the campaign draws (its range, or within
+    half a sweep step of one of its choices)."""
+    from verify.analysis.audit import _angle_diff
+
+    d = campaign.dists["wind_from_deg"]
+    w = np.asarray(wind_from_deg, float)
+    if d.kind == "uniform" and d.values[1] - d.values[0] < 360.0:
+        lo, hi = d.values
+        return (w - lo) % 360.0 <= (hi - lo) % 360.0
+    if d.kind != "uniform":
+        return np.min([_angle_diff(w, v) for v in d.values], axis=0) <= 2.5
+    return np.ones(len(w), bool)
+
+
 def _write(out: Path, campaign, cm, plan, names, header, note):
     from verify.design.mission_file import compiled, controller_keys, write_mission
     from verify.design.search import _sites
@@ -168,8 +208,8 @@ def _site_rates(folder: Path) -> dict:
 
 
 def _on(judge, cluster):
-    """Evaluate the judge's batches on a Ray cluster (None: in this process)."""
-    if cluster is not None:
+    """Evaluate the judge's batches (if any) on a Ray cluster (None: in this process)."""
+    if cluster is not None and judge is not None:
         from verify.engine.cluster import JudgeOnCluster
 
         judge.executor = JudgeOnCluster(cluster)
@@ -246,7 +286,12 @@ def design(
     plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m, safer))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
-    search = Search(judge, sailor, deadline, log=(lambda s: None) if quiet else log, **_FOCUS)
+    say = (lambda s: None) if quiet else log
+    sweep = _sweep(cm, campaign, sailor, say)
+    _on(sweep and sweep.judge, cluster)
+    search = Search(
+        judge, sailor, deadline, log=say, sweep=sweep, sweep_share=SWEEP_SHARE, **_FOCUS
+    )
     try:
         plan = search.run(plan)
     finally:
@@ -370,12 +415,17 @@ def repair(
     probe = new_plan(sailor, points, given, given_margins=_margins(m))
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
+    say = (lambda s: None) if quiet else log
+    sweep = _sweep(cm, campaign, sailor, say)
+    _on(sweep and sweep.judge, cluster)
     search = Search(
         judge,
         sailor,
         deadline,
-        log=(lambda s: None) if quiet else log,
+        log=say,
         tune_controller=False,
+        sweep=sweep,
+        sweep_share=SWEEP_SHARE,
         **_FOCUS,
     )
     try:

@@ -9,7 +9,7 @@ numbers and a difference between two candidates is the candidates', not the dice
 A scenario that never enters a site's cell behaves the same whatever that site's
 headings are (the controller reads only the current site's row of the table): so a
 candidate that changes only some sites needs running only on the scenarios that visited
-them, and its score elsewhere is the base's. `Judge.score_change` uses that.
+them, and its score elsewhere is the base's: the search's heading rounds use that.
 """
 
 from __future__ import annotations

@@ -233,21 +233,25 @@ def unsailable_winds(headings_deg, no_go_deg: float, step_deg: float = 1.0) -> n
     return winds[~(off > no_go_deg).any(axis=0)]
 
 
-def list_worth(hs: HeadingScores, lists: np.ndarray) -> np.ndarray:
+def list_worth(hs: HeadingScores, lists: np.ndarray, weights=None) -> np.ndarray:
     """Mean worth over the wind grid of ordered heading lists ([T, L] indices into the
     candidates): for each wind, the worth of the first sailable heading of the list,
-    less TRY_COST for each heading tried before it; NONE_SAILABLE if none is."""
+    less TRY_COST for each heading tried before it; NONE_SAILABLE if none is.
+    ``weights`` [W] (summing to 1): a weighted mean instead."""
     value = np.full((lists.shape[0], hs.sailable.shape[1]), NONE_SAILABLE)
     for k in range(lists.shape[1] - 1, -1, -1):  # the first sailable one wins: go backward
         s = hs.sailable[lists[:, k]]
         value = np.where(s, hs.worth[lists[:, k]] - TRY_COST * k, value)
-    return value.mean(axis=1)
+    return value.mean(axis=1) if weights is None else value @ weights
 
 
-def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: float = 30.0):
+def best_lists(
+    hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: float = 30.0, weights=None
+):
     """The ``n`` best ordered lists of ``length`` candidate headings, at least
     ``min_gap_deg`` apart, that steer differently: ([n, length] compass bearings, [n]
-    worths), best first.
+    worths), best first; ``weights`` [W]: their worth weighted over the wind grid
+    (`list_worth`), to favour the winds in which boats fail.
 
     Lists with a sailable heading in every wind of the grid come first (the paper's
     headings "spread wider than the no-go angle"): a list's worth loses only the few
@@ -272,7 +276,7 @@ def best_lists(hs: HeadingScores, n: int = 8, length: int = 3, min_gap_deg: floa
     idx = _spread_lists(useful, h, length, min_gap_deg)
     if len(idx) == 0:
         idx = _spread_lists(np.arange(h), h, length, min_gap_deg)
-    w = list_worth(hs, idx)
+    w = list_worth(hs, idx, weights)
     safe = hs.safe[idx].min(axis=1) >= SAFE_LISTED
     covers = hs.sailable[idx].any(axis=1).all(axis=1)  # a sailable heading in every wind
     order = np.lexsort((-w, ~safe, ~covers))  # covering, then all-safe first; best first

@@ -19,7 +19,9 @@ Before the heading rounds, once, a few settings of the sail's trim range, the co
 check, the rudder and the site margins (each site's own: the widest its headings allow,
 `verify.design.layout.Margins`, up to a cap) are tried on every training scenario
 (``CONTROLLER_TRIES``: on the paper's model they change the failures more than any one
-site does), several side by side in one batch. After them, a
+site does), several side by side in one batch; then, for a share of the time left, heading
+rounds on the audit's deterministic sweep (``sweep``, `verify.design.sweep_rounds`).
+After them, a
 site whose failures no alternative list removes is split: a new site goes where its
 boats failed, with its own candidate lists (``allow_split``). The search stops at its
 deadline (it starts no round that a round as long as the last would carry past it) or
@@ -92,6 +94,7 @@ MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes co
 # 2048, arrival the same).
 MIN_GAIN = 0.5
 ALTERNATIVES = 6  # candidate lists kept per site
+TARGETED = 3  # lists best in the winds where a site's boats fail, added by the sweep rounds
 
 
 @dataclass
@@ -201,6 +204,18 @@ class Sailor:
             out.append([[float(h) for h in row] for row in lists])
         return out
 
+    def options_for(self, points, i: int, winds_deg, n: int = TARGETED) -> list:
+        """The ``n`` candidate lists of site i best in the winds ``winds_deg`` (compass
+        deg they come from, one per failed run): half their worth from those winds, half
+        from the whole grid (a list must still do in the others)."""
+        hs = next(self._scores(points, [i]))
+        grid = hs.sailable.shape[1]  # winds every 360 / grid deg
+        at = np.round(np.asarray(winds_deg, float) * grid / 360.0).astype(int) % grid
+        weights = np.full(grid, 0.5 / grid)
+        np.add.at(weights, at, 0.5 / max(len(at), 1))
+        lists, _ = L.best_lists(hs, n, weights=weights)
+        return [[float(h) for h in row] for row in lists]
+
     def safer(self, points, lists, sites) -> dict:
         """{site: its list made safe (`layout.safer_list`)} for those of ``sites`` whose
         list (``lists[site]``, compass deg) has a heading that can reach land from more
@@ -290,6 +305,10 @@ class Search:
     # held-out scenarios drawn from the rest of the pilot: a heading change is kept only
     # when it also lowers their cost (`_confirmed`); 0: none
     holdout_size: int = 0
+    # heading rounds on the audit's deterministic sweep (`sweep_rounds.SweepRounds`),
+    # after the controller's and before the others, for this share of the time left
+    sweep: object = None
+    sweep_share: float = 0.5
     _n_train: int | None = None  # after `focus_on`, the judge's first rows train
     _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
     _held: tuple | None = None  # (plan, cost, results) on the held-out rows
@@ -374,12 +393,19 @@ class Search:
         """The best plan evaluated (on every training scenario): a split is kept for the
         rounds after it even when it costs more at first, but the search never returns
         a plan worse than one it has seen."""
+        stale = not self.tune_controller  # no cost of the plan as it now stands
         if self.tune_controller:
             plan, cost, res = self._controller_round(plan)
+        if self.sweep is not None and self.time_left(self.sweep.judge.n):
+            now = time.monotonic()
+            swept = self.sweep.run(plan, now + self.sweep_share * (self.deadline - now))
+            self.rounds += self.sweep.rounds
+            stale = stale or not np.array_equal(swept.choice, plan.choice)
+            plan = swept
         # the pilot only serves the heading rounds: with no time left for its runs at the
         # last round's pace, it would only carry the search past its budget
         pilot = self.pilot and not self.focused and self.time_left(self.pilot)
-        if not self.tune_controller and not pilot:
+        if stale and not pilot:
             cost, res = self._timed(self.evaluate, plan)  # the pace of the rounds to come
             self._say("start", plan, cost)
         if pilot:
@@ -497,20 +523,8 @@ class Search:
         out[end[res["outcome"] != "reached"]] = True
         return out
 
-    def _blame(self, plan: Plan, cost, res) -> np.ndarray:
-        visited = res["time_in_site"] > 0
-        failed = res["outcome"] != "reached"
-        blame = (visited & failed[:, None]).astype(float).T @ cost
-        from verify.missions.mission import nearest_site
-
-        end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
-        hard = np.isin(res["outcome"], HARD)
-        np.add.at(blame, end[hard], cost[hard])
-        blame[plan.fixed] = 0.0
-        return blame
-
     def _heading_round(self, plan: Plan, cost, res, tried):
-        blame = self._blame(plan, cost, res)
+        blame = site_blame(plan, cost, res)
         visited = res["time_in_site"] > 0
         jobs, lanes = [], 0
         for i in np.argsort(-blame, kind="stable"):
@@ -651,7 +665,7 @@ class Search:
         tried ended (the median end point, if it is in clear water); None if none."""
         from verify.missions.mission import nearest_site
 
-        blame = self._blame(plan, cost, res)
+        blame = site_blame(plan, cost, res)
         end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
         failed = res["outcome"] != "reached"
         m = self.sailor.cm.mission
@@ -689,6 +703,28 @@ class Search:
                 trial.geometry = self.sailor.geometry(points)
             return trial
         return None
+
+
+def site_blame(plan: Plan, cost, res, by_time: bool = False) -> np.ndarray:
+    """[S] the cost of the failed scenarios that visited each site, a lost boat's own
+    cell (where it ended) counted twice; 0 for the sites the search must leave alone.
+    ``by_time``: each failed scenario's cost shared among its sites by the time it spent
+    in each (a beat that cycles between two cells for hours blames those two, not every
+    cell it crossed on its way there)."""
+    from verify.missions.mission import nearest_site
+
+    failed = res["outcome"] != "reached"
+    if by_time:
+        t = np.asarray(res["time_in_site"], float)
+        visited = t / np.maximum(t.sum(axis=1, keepdims=True), 1e-9)
+    else:
+        visited = (res["time_in_site"] > 0).astype(float)
+    blame = (visited * failed[:, None]).T @ cost
+    end = nearest_site(plan.points, res["end_x_m"], res["end_y_m"])
+    hard = np.isin(res["outcome"], HARD)
+    np.add.at(blame, end[hard], cost[hard])
+    blame[plan.fixed] = 0.0
+    return blame
 
 
 def _readable(controller: dict) -> str:

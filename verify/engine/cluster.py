@@ -173,7 +173,7 @@ def _judge_task():
         from verify.design.evaluate import Judge
 
         campaign, cols, block = setup
-        key = ("judge", campaign.sha256, campaign.seed)
+        key = ("judge", campaign.name, campaign.sha256, campaign.seed)
         if key not in _WORKER:
             _WORKER[key] = Judge(cm, campaign, cols, lane_block=block)
         judge = _WORKER[key]

@@ -1,0 +1,47 @@
+"""The design's heading rounds on the audit's deterministic sweep: they mend a seeded
+defect, and what they say of the final plan is what a fresh run of it gives (the
+results they merge, site change by site change, are the engine's)."""
+
+import time
+
+import numpy as np
+
+from tests.campaign_files import one_heading_wrong
+from verify.analysis.audit import head_to_wind, sweep_scenarios
+from verify.design.evaluate import Judge
+from verify.design.search import Sailor, new_plan
+from verify.design.sweep_rounds import SweepRounds
+from verify.engine.campaign import load_campaign
+from verify.missions.mission import compile_mission
+
+
+def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(tmp_path):
+    campaign = load_campaign(one_heading_wrong(tmp_path / "m"))  # D22 steers 120, not 40
+    m = campaign.mission
+    cm = compile_mission(m)
+    sailor = Sailor(cm)
+    names = [s.name for s in m.sites]
+    points = np.array([s.point for s in m.sites], float)
+    plan = new_plan(sailor, points, [list(s.headings_deg) for s in m.sites])
+    # a test-sized search: the site with the defect open to change, a coarse sweep of
+    # one wind speed
+    plan.fixed = ~np.isin(names, ["D22"])
+    sweep, cols = sweep_scenarios(cm, wind_step_deg=20.0, speeds=(0.3,))
+    judge = Judge(cm, sweep, cols)
+    rows = np.nonzero(
+        ~head_to_wind(cols["start_heading_deg"], cols["wind_from_deg"], sailor.no_go_deg)
+    )[0]
+    judge.focus(rows, np.ones(len(rows)))
+    lines = []
+    rounds = SweepRounds(judge, log=lines.append, sailor=sailor)
+    new = rounds.run(plan, time.monotonic() + 900.0)
+
+    first, last = rounds.rounds[0]["reached"], rounds.rounds[-1]["reached"]
+    assert last > first, lines
+    d22 = names.index("D22")
+    assert new.lists()[d22][0] != 120.0  # the wrong heading no longer comes first
+    assert np.array_equal(new.choice[plan.fixed], plan.choice[plan.fixed])  # left alone
+    # independent of the merged results: the final plan run afresh on every sweep run
+    _, fresh = rounds._run(new, [(new.choice, np.arange(judge.n))])
+    assert int(np.sum(fresh["outcome"] == "reached")) == last
+    assert any("deterministic runs reach the target" in s for s in lines)

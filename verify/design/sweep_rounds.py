@@ -1,0 +1,201 @@
+"""Heading rounds on the audit's deterministic wind sweep.
+
+The audit's sweep (`verify.analysis.audit.sweep_scenarios`: every wind direction on a
+5-degree grid, a few wind speeds and start headings, no waves, no noise) is a training
+set without luck: a run's outcome is the plan's, so a change of headings that makes a
+failed run arrive made it arrive, and an improvement on it needs no held-out check. The
+campaign's noisy scenarios have no such guarantee: on Brest, every heading change the
+noisy rounds found in two design runs lowered the training cost and not that of the
+held-out scenarios. The sweep is also a verdict of its own (the audit's, and the design
+issue's: the target reached for every wind direction on the grid), and its failures are
+mostly beats that cycle between two cells (a list with no heading that makes good toward
+the target in that wind), which the plan's headings decide and the noise does not.
+
+A round, for the sites most to blame (the failed runs' cost over the sites they
+visited): each untried alternative list of a site is run on the failed runs that visited
+it (the screen: cheap, the failures are a few of the runs); the best one of each site
+that makes some of them arrive is then run on the site's other visitors, the runs that
+arrived (the check: a change must not break them). A run that never enters a site's
+cell cannot change with its headings, so the two give a change's exact effect on the
+whole sweep. Changes whose visitors do not overlap are kept together (their effects add
+up); the others wait for the next round.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verify.design.search import MIN_GAIN, Plan, plan_copy, site_blame
+
+SCREEN_LANES = 1024  # lanes of one screening batch
+
+
+@dataclass
+class SweepRounds:
+    """Runs rounds on ``judge`` (whose scenarios are the sweep's runs) until a deadline;
+    ``log`` gets one line a round."""
+
+    judge: object  # `verify.design.evaluate.Judge` over the sweep's runs
+    log: object = print
+    # `verify.design.search.Sailor` of the mission: lists for the failed runs' winds;
+    # None: the plan's options only
+    sailor: object = None
+    rounds: list = field(default_factory=list)
+    _targeted: set = field(default_factory=set)  # sites given lists for their winds
+    _round_s: float = 0.0  # how long the last round (or the first run of the plan) took
+
+    def _run(self, plan: Plan, jobs):
+        """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
+        the plan's options on the sweep's ``rows``."""
+        tables, rows = [], []
+        for choice, who in jobs:
+            tables += [plan.table(choice)] * len(who)
+            rows.append(who)
+        rows = np.concatenate(rows)
+        res = self.judge.run(tables, rows, [plan.controller] * len(rows))
+        return self.judge.lane_cost(res), res
+
+    def _say(self, started: float, cost, res, note: str):
+        reached = int(np.sum(res["outcome"] == "reached"))
+        self.rounds.append(
+            {
+                "phase": "sweep",
+                "elapsed_s": round(time.monotonic() - started, 1),
+                "reached": reached,
+                "runs": len(cost),
+                "evaluations": self.judge.evaluations,
+                "note": note,
+            }
+        )
+        self.log(
+            f"design: sweep: {reached} of {len(cost)} deterministic runs reach the target, "
+            f"{self.judge.evaluations} scenario runs{'; ' + note if note else ''}"
+        )
+
+    def run(self, plan: Plan, deadline: float) -> Plan:
+        """The plan with the sweep's best heading changes; a round starts only when one as
+        long as the last would end by ``deadline`` (time.monotonic())."""
+        from verify.design.mission_file import compiled
+        from verify.design.search import _sites
+
+        started = t0 = time.monotonic()
+        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)  # the plan's points
+        everyone = np.arange(self.judge.n)
+        cost, res = self._run(plan, [(plan.choice, everyone)])
+        self._round_s = time.monotonic() - t0
+        self._say(started, cost, res, "the plan as it came")
+        tried: dict[int, set] = {}
+        while time.monotonic() + self._round_s < deadline:
+            t0 = time.monotonic()
+            plan, cost, res, note = self._round(plan, cost, res, tried)
+            self._round_s = time.monotonic() - t0
+            if note is None:
+                break
+            self._say(started, cost, res, note)
+        return plan
+
+    def _round(self, plan: Plan, cost, res, tried):
+        """One round: (plan, cost, results, what it did), or a note of None when nothing
+        is left to try."""
+        failed = res["outcome"] != "reached"
+        if not failed.any():
+            return plan, cost, res, None
+        visited = res["time_in_site"] > 0
+        blame = site_blame(plan, cost, res, by_time=True)
+        plan = self._with_lists_for_failed_winds(plan, blame, visited & failed[:, None])
+        jobs, lanes = [], 0
+        for i in np.argsort(-blame, kind="stable"):
+            if blame[i] <= 0 or lanes >= SCREEN_LANES:
+                break
+            who = np.nonzero(visited[:, i] & failed)[0]
+            done = tried.setdefault(int(i), set())
+            for k in range(len(plan.options[i])):
+                if k == plan.choice[i] or k in done or not len(who):
+                    continue
+                if lanes + len(who) > SCREEN_LANES and jobs:
+                    break
+                choice = plan.choice.copy()
+                choice[i] = k
+                jobs.append((int(i), k, choice, who))
+                lanes += len(who)
+        if not jobs:
+            return plan, cost, res, None
+        screen, out = self._run(plan, [(c, who) for _, _, c, who in jobs])
+        best: dict[int, tuple] = {}  # site: (gain, option, choice, its failed runs' results)
+        at = 0
+        for i, k, choice, who in jobs:
+            part = slice(at, at + len(who))
+            at += len(who)
+            gain = float(screen[part].sum() - cost[who].sum())
+            tried[i].add(k)
+            if gain < -MIN_GAIN and gain < best.get(i, (0.0,))[0]:
+                best[i] = (gain, k, choice, (screen[part], {n: v[part] for n, v in out.items()}))
+        note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} sites"
+        if not best:
+            return plan, cost, res, note + ", none better"
+        # the check: each site's best change on the other runs through the site, those
+        # that arrived (it must not break them)
+        checks = [(i, b[2], np.nonzero(visited[:, i] & ~failed)[0]) for i, b in best.items()]
+        checks = [c for c in checks if len(c[2])]
+        after, out = self._run(plan, [(c, who) for _, c, who in checks]) if checks else (0, {})
+        effects, at = [], 0
+        for i, (gain, _, _, (f_cost, f_res)) in best.items():
+            who, c, r = np.nonzero(visited[:, i] & failed)[0], f_cost, f_res
+            ok = next((w for j, _, w in checks if j == i), np.zeros(0, int))
+            if len(ok):
+                part = slice(at, at + len(ok))
+                at += len(ok)
+                gain += float(after[part].sum() - cost[ok].sum())
+                who, c = np.concatenate([who, ok]), np.concatenate([c, after[part]])
+                r = {n: np.concatenate([r[n], out[n][part]]) for n in r}
+            if gain < -MIN_GAIN:
+                effects.append((gain, i, who, c, r))
+        if not effects:
+            return plan, cost, res, note + f"; {len(best)} broke runs that arrived: none kept"
+        new, cost, res = plan_copy(plan), cost.copy(), {k: np.array(v) for k, v in res.items()}
+        # changes kept together must not see each other's boats, before or after: then
+        # each one's effect is what its check measured
+        taken = np.zeros(len(cost), bool)
+        seen = np.zeros(len(plan.points), bool)  # sites that the kept changes' boats visit
+        changed = []
+        for _, i, who, c, r in sorted(effects, key=lambda e: e[0]):
+            visits = np.any(r["time_in_site"] > 0, axis=0) | np.any(visited[who], axis=0)
+            if taken[who].any() or seen[i] or visits[changed].any():
+                tried[i].discard(best[i][1])  # judged again next round
+                continue
+            new.choice[i] = best[i][1]
+            taken[who] = True
+            seen |= visits
+            cost[who] = c
+            for k, v in r.items():
+                if k != "row":
+                    res[k][who] = v
+            changed.append(i)
+        for i in changed:  # the alternatives of sites seen by the same boats may help now
+            for j in list(tried):
+                if np.any(visited[:, i] & visited[:, j]):
+                    tried.pop(j, None)
+        return new, cost, res, note + f"; changed {len(changed)} site(s)"
+
+    def _with_lists_for_failed_winds(self, plan: Plan, blame, failed_visits) -> Plan:
+        """The plan with, for each blamed site not given them yet, the candidate lists
+        best in the winds of the failed runs that visited it (`Sailor.options_for`)
+        added to its options: a site's offline options are the best over every wind, and
+        a cell where boats cycle in a south-westerly may need the list best in that."""
+        if self.sailor is None:
+            return plan
+        winds = self.judge.cols["wind_from_deg"]
+        out = plan
+        for i in np.nonzero((blame > 0) & ~plan.fixed)[0]:
+            if int(i) in self._targeted or not failed_visits[:, i].any():
+                continue
+            self._targeted.add(int(i))
+            extra = self.sailor.options_for(plan.points, int(i), winds[failed_visits[:, i]])
+            extra = [o for o in extra if o not in plan.options[i]]
+            if extra:
+                out = plan_copy(plan) if out is plan else out
+                out.options[i] = list(plan.options[i]) + extra
+        return out
