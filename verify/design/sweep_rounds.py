@@ -23,6 +23,7 @@ up); the others wait for the next round.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -31,6 +32,10 @@ import numpy as np
 from verify.design.search import MIN_GAIN, Plan, plan_copy, site_blame
 
 SCREEN_LANES = 1024  # lanes of one screening batch
+# ideal times a screened run gets (the sweep's own horizon is `SWEEP_HORIZON_FACTOR`): the
+# failed runs are the long ones (a cycle sails to its horizon), and a change is only worth
+# checking where it makes some arrive; the check runs again in full those it left running
+SCREEN_FACTOR = 2.0
 
 
 @dataclass
@@ -47,15 +52,22 @@ class SweepRounds:
     _targeted: set = field(default_factory=set)  # sites given lists for their winds
     _round_s: float = 0.0  # how long the last round (or the first run of the plan) took
 
-    def _run(self, plan: Plan, jobs):
+    def _run(self, plan: Plan, jobs, horizon_factor=None):
         """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
-        the plan's options on the sweep's ``rows``."""
+        the plan's options on the sweep's ``rows``; ``horizon_factor``: each run's horizon
+        that many ideal times instead of the sweep's."""
         tables, rows = [], []
         for choice, who in jobs:
             tables += [plan.table(choice)] * len(who)
             rows.append(who)
         rows = np.concatenate(rows)
-        res = self.judge.run(tables, rows, [plan.controller] * len(rows))
+        campaign = self.judge.campaign
+        if horizon_factor is not None:
+            self.judge.campaign = dataclasses.replace(campaign, horizon_factor=horizon_factor)
+        try:
+            res = self.judge.run(tables, rows, [plan.controller] * len(rows))
+        finally:
+            self.judge.campaign = campaign
         return self.judge.lane_cost(res), res
 
     def _say(self, started: float, cost, res, note: str):
@@ -123,7 +135,7 @@ class SweepRounds:
                 lanes += len(who)
         if not jobs:
             return plan, cost, res, None
-        screen, out = self._run(plan, [(c, who) for _, _, c, who in jobs])
+        screen, out = self._run(plan, [(c, who) for _, _, c, who in jobs], SCREEN_FACTOR)
         best: dict[int, tuple] = {}  # site: (gain, option, choice, its failed runs' results)
         at = 0
         for i, k, choice, who in jobs:
@@ -136,21 +148,32 @@ class SweepRounds:
         note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} sites"
         if not best:
             return plan, cost, res, note + ", none better"
-        # the check: each site's best change on the other runs through the site, those
-        # that arrived (it must not break them)
-        checks = [(i, b[2], np.nonzero(visited[:, i] & ~failed)[0]) for i, b in best.items()]
+        # the check, in full: each site's best change on the other runs through the site
+        # (those that arrived: it must not break them) and on the failed ones that its
+        # screen left running (an arrival or a collision before the screen's horizon is
+        # the same in full: the runs are deterministic)
+        checks = []
+        for i, (_, _, choice, (_, f_res)) in best.items():
+            failed_i = np.nonzero(visited[:, i] & failed)[0]
+            again = failed_i[f_res["outcome"] == "timeout"]
+            checks.append(
+                (i, choice, np.concatenate([np.nonzero(visited[:, i] & ~failed)[0], again]))
+            )
         checks = [c for c in checks if len(c[2])]
         after, out = self._run(plan, [(c, who) for _, c, who in checks]) if checks else (0, {})
         effects, at = [], 0
-        for i, (gain, _, _, (f_cost, f_res)) in best.items():
-            who, c, r = np.nonzero(visited[:, i] & failed)[0], f_cost, f_res
-            ok = next((w for j, _, w in checks if j == i), np.zeros(0, int))
-            if len(ok):
-                part = slice(at, at + len(ok))
-                at += len(ok)
-                gain += float(after[part].sum() - cost[ok].sum())
-                who, c = np.concatenate([who, ok]), np.concatenate([c, after[part]])
+        for i, (_, _, _, (f_cost, f_res)) in best.items():
+            failed_i = np.nonzero(visited[:, i] & failed)[0]
+            keep = f_res["outcome"] != "timeout"  # the screen's results that stand
+            who, c = failed_i[keep], f_cost[keep]
+            r = {n: v[keep] for n, v in f_res.items()}
+            full = next((w for j, _, w in checks if j == i), np.zeros(0, int))
+            if len(full):
+                part = slice(at, at + len(full))
+                at += len(full)
+                who, c = np.concatenate([who, full]), np.concatenate([c, after[part]])
                 r = {n: np.concatenate([r[n], out[n][part]]) for n in r}
+            gain = float(c.sum() - cost[who].sum())
             if gain < -MIN_GAIN:
                 effects.append((gain, i, who, c, r))
         if not effects:

@@ -177,7 +177,9 @@ def _judge_task():
         if key not in _WORKER:
             _WORKER[key] = Judge(cm, campaign, cols, lane_block=block)
         judge = _WORKER[key]
-        judge.cm, judge.cols = cm, cols  # the training scenarios change once (`Judge.focus`)
+        # the training scenarios change once (`Judge.focus`), a sweep's screen shortens
+        # the horizons
+        judge.cm, judge.cols, judge.campaign = cm, cols, campaign
         before = judge.engine_s
         out = judge.run_here(tables, scenarios, controller)
         out["_engine_s"] = judge.engine_s - before
