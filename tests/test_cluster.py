@@ -2,6 +2,7 @@
 CPU only, started once for the module): the same table as a single process, a worker
 killed mid-run costs only its chunk, and without Ray the option is refused in one line."""
 
+import dataclasses
 import threading
 import time
 
@@ -150,6 +151,13 @@ def test_design_candidates_score_the_same_on_the_cluster(cluster, tmp_path):
     for k in ("outcome", "end_time_s", "end_x_m"):
         np.testing.assert_array_equal(here[k][63:31:-1], there[k], err_msg=k)
     np.testing.assert_allclose(judge.lane_cost(there), 2.0 * plain[63:31:-1])
+    # the design's sweep rounds screen with shorter horizons (the judge's campaign
+    # replaced, its name and seed the same): the workers must take the new one
+    judge.campaign = dataclasses.replace(judge.campaign, horizon_s=60.0)
+    short_here = judge.run_here([heading_table(lists)] * 32, np.arange(32))
+    short_there = judge.run([heading_table(lists)] * 32, np.arange(32))
+    np.testing.assert_array_equal(short_here["outcome"], short_there["outcome"])
+    assert np.sum(short_there["outcome"] == "timeout") > np.sum(there["outcome"] == "timeout")
 
 
 def test_a_driver_killed_mid_run_resumes_without_the_cluster(single, tmp_path):
