@@ -50,7 +50,7 @@ class SweepRounds:
     sailor: object = None
     rounds: list = field(default_factory=list)
     _targeted: set = field(default_factory=set)  # sites given lists for their winds
-    _round_s: float = 0.0  # how long the last round (or the first run of the plan) took
+    _round_s: float = 0.0  # how long the next round is taken to last (s)
 
     def _run(self, plan: Plan, jobs, horizon_factor=None):
         """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
@@ -97,7 +97,9 @@ class SweepRounds:
         self.judge.cm = compiled(self.judge.cm, _sites(plan), None)  # the plan's points
         everyone = np.arange(self.judge.n)
         cost, res = self._run(plan, [(plan.choice, everyone)])
-        self._round_s = time.monotonic() - t0
+        # a round runs a screen and a check, each up to as long as this run (Brest, a
+        # loaded machine: the first run 5 minutes, the first round 10)
+        self._round_s = 2.0 * (time.monotonic() - t0)
         self._say(started, cost, res, "the plan as it came")
         tried: dict[int, set] = {}
         while time.monotonic() + self._round_s < deadline:
