@@ -488,6 +488,7 @@ def repair(
 
 def _report_head(command, campaign, search_seed, budget_minutes, spent, judge, search) -> dict:
     """What design.json says about the search, for design and repair alike."""
+    judges = [judge] + ([search.sweep.judge] if search.sweep is not None else [])
     return {
         "command": command,
         "campaign": str(campaign.path),
@@ -499,8 +500,10 @@ def _report_head(command, campaign, search_seed, budget_minutes, spent, judge, s
         "pilot_scenarios": search.pilot if search.focused else 0,
         "focused_scenarios": len(search.training_rows()) if search.focused else 0,
         "held_out_scenarios": len(search.holdout_rows()),
-        "scenario_runs": judge.evaluations,
-        "engine_s": round(judge.engine_s, 1),
+        # the campaign's scenarios and the sweep's deterministic runs
+        "scenario_runs": sum(j.evaluations for j in judges),
+        "sweep_runs": judges[1].evaluations if len(judges) > 1 else 0,
+        "engine_s": round(sum(j.engine_s for j in judges), 1),
         "rounds": search.rounds,
     }
 
