@@ -11,14 +11,16 @@ issue's: the target reached for every wind direction on the grid), and its failu
 mostly beats that cycle between two cells (a list with no heading that makes good toward
 the target in that wind), which the plan's headings decide and the noise does not.
 
-A round, for the sites most to blame (the failed runs' cost over the sites they
-visited): each untried alternative list of a site is run on the failed runs that visited
-it (the screen: cheap, the failures are a few of the runs); the best one of each site
-that makes some of them arrive is then run on the site's other visitors, the runs that
-arrived (the check: a change must not break them). A run that never enters a site's
+A round, for the sites most to blame (each failed run's cost shared among the sites it
+visited by its time in each), which first get the lists best in the winds where their
+boats fail: each untried alternative list of a site is run on the failed runs that
+visited it, for `SCREEN_FACTOR` ideal times (the screen: the failures are a few of the
+runs); the best one of each site that makes some of them arrive is then run in full on
+the site's other visitors, the runs that arrived (the check: a change must not break
+them), and on the failed ones the screen left running. A run that never enters a site's
 cell cannot change with its headings, so the two give a change's exact effect on the
-whole sweep. Changes whose visitors do not overlap are kept together (their effects add
-up); the others wait for the next round.
+whole sweep. Changes whose boats, before or after, never visit each other's sites are
+kept together (their effects add up); the others wait for the next round.
 """
 
 from __future__ import annotations
@@ -138,7 +140,8 @@ class SweepRounds:
         if not jobs:
             return plan, cost, res, None
         screen, out = self._run(plan, [(c, who) for _, _, c, who in jobs], SCREEN_FACTOR)
-        best: dict[int, tuple] = {}  # site: (gain, option, choice, its failed runs' results)
+        # site: (gain, option, choice, the failed runs screened, their costs and results)
+        best: dict[int, tuple] = {}
         at = 0
         for i, k, choice, who in jobs:
             part = slice(at, at + len(who))
@@ -146,7 +149,7 @@ class SweepRounds:
             gain = float(screen[part].sum() - cost[who].sum())
             tried[i].add(k)
             if gain < -MIN_GAIN and gain < best.get(i, (0.0,))[0]:
-                best[i] = (gain, k, choice, (screen[part], {n: v[part] for n, v in out.items()}))
+                best[i] = (gain, k, choice, who, screen[part], {n: v[part] for n, v in out.items()})
         note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} sites"
         if not best:
             return plan, cost, res, note + ", none better"
@@ -155,19 +158,17 @@ class SweepRounds:
         # screen left running (an arrival or a collision before the screen's horizon is
         # the same in full: the runs are deterministic)
         checks = []
-        for i, (_, _, choice, (_, f_res)) in best.items():
-            failed_i = np.nonzero(visited[:, i] & failed)[0]
-            again = failed_i[f_res["outcome"] == "timeout"]
+        for i, (_, _, choice, screened, _, f_res) in best.items():
+            again = screened[f_res["outcome"] == "timeout"]
             checks.append(
                 (i, choice, np.concatenate([np.nonzero(visited[:, i] & ~failed)[0], again]))
             )
         checks = [c for c in checks if len(c[2])]
         after, out = self._run(plan, [(c, who) for _, c, who in checks]) if checks else (0, {})
         effects, at = [], 0
-        for i, (_, _, _, (f_cost, f_res)) in best.items():
-            failed_i = np.nonzero(visited[:, i] & failed)[0]
+        for i, (_, _, _, screened, f_cost, f_res) in best.items():
             keep = f_res["outcome"] != "timeout"  # the screen's results that stand
-            who, c = failed_i[keep], f_cost[keep]
+            who, c = screened[keep], f_cost[keep]
             r = {n: v[keep] for n, v in f_res.items()}
             full = next((w for j, _, w in checks if j == i), np.zeros(0, int))
             if len(full):
