@@ -5,6 +5,7 @@ results they merge, site change by site change, are the engine's)."""
 import time
 
 import numpy as np
+import pytest
 
 from tests.campaign_files import one_heading_wrong
 from verify.analysis.audit import head_to_wind, sweep_scenarios
@@ -15,7 +16,13 @@ from verify.engine.campaign import load_campaign
 from verify.missions.mission import compile_mission
 
 
-def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(tmp_path):
+# the check in one part (every arrival of the tiny bay among the first runs) and in two
+# (one arrival first, the rest after it, or dropped with the change)
+@pytest.mark.parametrize("precheck", [64, 1])
+def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
+    tmp_path, monkeypatch, precheck
+):
+    monkeypatch.setattr("verify.design.sweep_rounds.PRECHECK_RUNS", precheck)
     campaign = load_campaign(one_heading_wrong(tmp_path / "m"))  # D22 steers 120, not 40
     m = campaign.mission
     cm = compile_mission(m)

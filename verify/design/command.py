@@ -30,8 +30,8 @@ HOLDOUT_SCENARIOS = 128
 MAX_SITES = 150
 # the share of the time left after the controller round for the heading rounds on the
 # audit's deterministic sweep (the noisy rounds after them had the rest): on Brest the
-# noisy rounds of two design runs kept no change (none confirmed on held-out scenarios)
-SWEEP_SHARE = 0.6
+# noisy rounds of three design runs kept no change (none confirmed on held-out scenarios)
+SWEEP_SHARE = 0.8
 # training horizons are at most this many ideal times (a fair horizon's own factor when
 # lower): a run lasts as long as its slowest boat, and a boat that needs more is late
 TRAINING_HORIZON_FACTOR = 3.0

@@ -21,6 +21,10 @@ them), and on the failed ones the screen left running. A run that never enters a
 cell cannot change with its headings, so the two give a change's exact effect on the
 whole sweep. Changes whose boats, before or after, never visit each other's sites are
 kept together (their effects add up); the others wait for the next round.
+
+A failed run costs a little more the less of its route it sailed (`_cost`), so that a
+change that moves a cycle on along a channel counts before the one that ends it; the
+check runs the likeliest breakages first (`PRECHECK_RUNS`).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from verify.design.evaluate import HARD
 from verify.design.search import MIN_GAIN, Plan, plan_copy, site_blame
 
 SCREEN_LANES = 1024  # lanes of one screening batch
@@ -38,6 +43,10 @@ SCREEN_LANES = 1024  # lanes of one screening batch
 # failed runs are the long ones (a cycle sails to its horizon), and a change is only worth
 # checking where it makes some arrive; the check runs again in full those it left running
 SCREEN_FACTOR = 2.0
+# a failed run's cost grows by this times the share of its route it had left (`_cost`)
+PROGRESS_WEIGHT = 0.5
+# arrivals through a site whose check runs first (see `_round`)
+PRECHECK_RUNS = 64
 
 
 @dataclass
@@ -70,7 +79,27 @@ class SweepRounds:
             res = self.judge.run(tables, rows, [plan.controller] * len(rows))
         finally:
             self.judge.campaign = campaign
-        return self.judge.lane_cost(res), res
+        return self._cost(res), res
+
+    def _cost(self, res) -> np.ndarray:
+        """The judge's cost of each lane, plus, for a boat that neither arrived nor was
+        lost, `PROGRESS_WEIGHT` times the share of the route it still had to sail at the
+        end (the shore-weighted cost to go from its last position over that of the start).
+        Without it a change is worth nothing until it makes a failed run arrive: on Brest
+        the beats cycle in a chain of cells along one channel, a change at one cell moves
+        the cycle on to the next, and no single change was ever seen to make a run
+        arrive (two rounds of 99 alternatives on 19 sites, none better)."""
+        cost = self.judge.lane_cost(res)
+        if self.sailor is None:
+            return cost
+        to_go = self.sailor.to_target
+        start = max(float(to_go.at(*self.judge.cm.mission.start)), 1.0)
+        left = np.asarray(to_go.at(res["end_x_m"], res["end_y_m"]), float) / start
+        left = np.clip(np.nan_to_num(left, nan=1.0, posinf=1.0), 0.0, 1.0)
+        stuck = ~np.isin(res["outcome"], ("reached", *HARD))
+        extra = PROGRESS_WEIGHT * np.where(stuck, left, 0.0)
+        w = self.judge.weights
+        return cost + (extra if w is None else extra * w[res["row"]])
 
     def _say(self, started: float, cost, res, note: str):
         reached = int(np.sum(res["outcome"] == "reached"))
@@ -160,25 +189,28 @@ class SweepRounds:
         checks = []
         for i, (_, _, choice, screened, _, f_res) in best.items():
             again = screened[f_res["outcome"] == "timeout"]
-            checks.append(
-                (i, choice, np.concatenate([np.nonzero(visited[:, i] & ~failed)[0], again]))
-            )
-        checks = [c for c in checks if len(c[2])]
-        after, out = self._run(plan, [(c, who) for _, c, who in checks]) if checks else (0, {})
-        effects, at = [], 0
-        for i, (_, _, _, screened, f_cost, f_res) in best.items():
-            keep = f_res["outcome"] != "timeout"  # the screen's results that stand
-            who, c = screened[keep], f_cost[keep]
-            r = {n: v[keep] for n, v in f_res.items()}
-            full = next((w for j, _, w in checks if j == i), np.zeros(0, int))
-            if len(full):
-                part = slice(at, at + len(full))
-                at += len(full)
-                who, c = np.concatenate([who, full]), np.concatenate([c, after[part]])
-                r = {n: np.concatenate([r[n], out[n][part]]) for n in r}
-            gain = float(c.sum() - cost[who].sum())
+            arrived = np.nonzero(visited[:, i] & ~failed)[0]
+            checks.append((i, choice, again, arrived))
+        # the check runs first what a change may have fixed (the timeouts) and the
+        # PRECHECK_RUNS arrivals that spent the longest in the site (those its headings
+        # steer longest: the likeliest to break); a change whose damage there already
+        # outweighs its gain is dropped without running the rest (on Brest most of a
+        # round's time was the check of changes it then dropped)
+        first, later = [], []
+        for i, choice, again, arrived in checks:
+            by_time = arrived[np.argsort(-res["time_in_site"][arrived, i], kind="stable")]
+            first.append((i, choice, np.concatenate([again, by_time[:PRECHECK_RUNS]])))
+            later.append((i, choice, by_time[PRECHECK_RUNS:]))
+        checked = self._checked(plan, best, first, cost)
+        later = [c for c in later if c[0] in checked and checked[c[0]][0] < -MIN_GAIN]
+        dropped = len(best) - len(later)
+        checked = {i: v for i, v in checked.items() if i in {c[0] for c in later}}
+        effects = []
+        for i, (gain, who, c, r) in self._checked(plan, best, later, cost, checked).items():
             if gain < -MIN_GAIN:
                 effects.append((gain, i, who, c, r))
+        if dropped:
+            note += f"; {dropped} dropped at the first runs of their check"
         if not effects:
             return plan, cost, res, note + f"; {len(best)} broke runs that arrived: none kept"
         new, cost, res = plan_copy(plan), cost.copy(), {k: np.array(v) for k, v in res.items()}
@@ -205,6 +237,32 @@ class SweepRounds:
                 if np.any(visited[:, i] & visited[:, j]):
                     tried.pop(j, None)
         return new, cost, res, note + f"; changed {len(changed)} site(s)"
+
+    def _checked(self, plan: Plan, best, checks, cost, so_far=None) -> dict:
+        """{site: (gain, runs, their costs, their results)} of each site's best change
+        after running ``checks`` [(site, choice, runs)] in full, on top of ``so_far``
+        (the same, from an earlier part of the check) or of the screen's results that
+        stand (an arrival or a collision before the screen's horizon is the same in
+        full: the runs are deterministic)."""
+        todo = [c for c in checks if len(c[2])]
+        after, out = self._run(plan, [(c, who) for _, c, who in todo]) if todo else (0, {})
+        done, at = {}, 0
+        for i, _, _ in checks:
+            if so_far is not None:
+                _, who, c, r = so_far[i]
+            else:
+                _, _, _, screened, f_cost, f_res = best[i]
+                keep = f_res["outcome"] != "timeout"
+                who, c = screened[keep], f_cost[keep]
+                r = {n: v[keep] for n, v in f_res.items()}
+            full = next((w for j, _, w in todo if j == i), np.zeros(0, int))
+            if len(full):
+                part = slice(at, at + len(full))
+                at += len(full)
+                who, c = np.concatenate([who, full]), np.concatenate([c, after[part]])
+                r = {n: np.concatenate([r[n], out[n][part]]) for n in r}
+            done[i] = (float(c.sum() - cost[who].sum()), who, c, r)
+        return done
 
     def _with_lists_for_failed_winds(self, plan: Plan, blame, failed_visits) -> Plan:
         """The plan with, for each blamed site not given them yet, the candidate lists
