@@ -185,28 +185,24 @@ class SweepRounds:
         # the check, in full: each site's best change on the other runs through the site
         # (those that arrived: it must not break them) and on the failed ones that its
         # screen left running (an arrival or a collision before the screen's horizon is
-        # the same in full: the runs are deterministic)
-        checks = []
-        for i, (_, _, choice, screened, _, f_res) in best.items():
-            again = screened[f_res["outcome"] == "timeout"]
+        # the same in full: the runs are deterministic). It runs first what a change may
+        # have fixed (the timeouts) and the PRECHECK_RUNS arrivals that spent the longest
+        # in the site (those its headings steer longest: the likeliest to break); a change
+        # whose damage there already outweighs its gain is dropped without running the
+        # rest (on Brest most of a round's time was the check of changes it then dropped)
+        stands, first, later = {}, [], []
+        for i, (_, _, choice, screened, f_cost, f_res) in best.items():
+            keep = f_res["outcome"] != "timeout"  # the screen's results that stand
+            stands[i] = (screened[keep], f_cost[keep], {n: v[keep] for n, v in f_res.items()})
             arrived = np.nonzero(visited[:, i] & ~failed)[0]
-            checks.append((i, choice, again, arrived))
-        # the check runs first what a change may have fixed (the timeouts) and the
-        # PRECHECK_RUNS arrivals that spent the longest in the site (those its headings
-        # steer longest: the likeliest to break); a change whose damage there already
-        # outweighs its gain is dropped without running the rest (on Brest most of a
-        # round's time was the check of changes it then dropped)
-        first, later = [], []
-        for i, choice, again, arrived in checks:
             by_time = arrived[np.argsort(-res["time_in_site"][arrived, i], kind="stable")]
-            first.append((i, choice, np.concatenate([again, by_time[:PRECHECK_RUNS]])))
+            first.append((i, choice, np.concatenate([screened[~keep], by_time[:PRECHECK_RUNS]])))
             later.append((i, choice, by_time[PRECHECK_RUNS:]))
-        checked = self._checked(plan, best, first, cost)
-        later = [c for c in later if c[0] in checked and checked[c[0]][0] < -MIN_GAIN]
+        checked = self._checked(plan, first, cost, stands)
+        later = [c for c in later if checked[c[0]][0] < -MIN_GAIN]
         dropped = len(best) - len(later)
-        checked = {i: v for i, v in checked.items() if i in {c[0] for c in later}}
         effects = []
-        for i, (gain, who, c, r) in self._checked(plan, best, later, cost, checked).items():
+        for i, (gain, who, c, r) in self._checked(plan, later, cost, checked).items():
             if gain < -MIN_GAIN:
                 effects.append((gain, i, who, c, r))
         if dropped:
@@ -238,24 +234,16 @@ class SweepRounds:
                     tried.pop(j, None)
         return new, cost, res, note + f"; changed {len(changed)} site(s)"
 
-    def _checked(self, plan: Plan, best, checks, cost, so_far=None) -> dict:
+    def _checked(self, plan: Plan, checks, cost, so_far) -> dict:
         """{site: (gain, runs, their costs, their results)} of each site's best change
         after running ``checks`` [(site, choice, runs)] in full, on top of ``so_far``
-        (the same, from an earlier part of the check) or of the screen's results that
-        stand (an arrival or a collision before the screen's horizon is the same in
-        full: the runs are deterministic)."""
+        {site: (..., runs, their costs, their results)} known already (the gain, if
+        there, is recomputed)."""
         todo = [c for c in checks if len(c[2])]
         after, out = self._run(plan, [(c, who) for _, c, who in todo]) if todo else (0, {})
         done, at = {}, 0
-        for i, _, _ in checks:
-            if so_far is not None:
-                _, who, c, r = so_far[i]
-            else:
-                _, _, _, screened, f_cost, f_res = best[i]
-                keep = f_res["outcome"] != "timeout"
-                who, c = screened[keep], f_cost[keep]
-                r = {n: v[keep] for n, v in f_res.items()}
-            full = next((w for j, _, w in todo if j == i), np.zeros(0, int))
+        for i, _, full in checks:
+            *_, who, c, r = so_far[i]
             if len(full):
                 part = slice(at, at + len(full))
                 at += len(full)
