@@ -17,12 +17,16 @@ from verify.missions.mission import compile_mission
 
 
 # the check in one part (every arrival of the tiny bay among the first runs) and in two
-# (one arrival first, the rest after it, or dropped with the change)
-@pytest.mark.parametrize("precheck", [64, 1])
+# (one arrival first, the rest after it, or dropped with the change); and with moves of
+# two sites' lists at once only (no single moves; D22 and D9, the sites open to change
+# that the colliding boats spend the longest in)
+@pytest.mark.parametrize("precheck, pairs", [(64, False), (1, False), (64, True)])
 def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
-    tmp_path, monkeypatch, precheck
+    tmp_path, monkeypatch, precheck, pairs
 ):
     monkeypatch.setattr("verify.design.sweep_rounds.PRECHECK_RUNS", precheck)
+    if pairs:
+        monkeypatch.setattr(SweepRounds, "_single_moves", lambda *a: [])
     campaign = load_campaign(one_heading_wrong(tmp_path / "m"))  # D22 steers 120, not 40
     m = campaign.mission
     cm = compile_mission(m)
@@ -32,7 +36,7 @@ def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
     plan = new_plan(sailor, points, [list(s.headings_deg) for s in m.sites])
     # a test-sized search: the site with the defect open to change, a coarse sweep of
     # one wind speed
-    plan.fixed = ~np.isin(names, ["D22"])
+    plan.fixed = ~np.isin(names, ["D22", "D9"] if pairs else ["D22"])
     sweep, cols = sweep_scenarios(cm, wind_step_deg=20.0, speeds=(0.3,))
     judge = Judge(cm, sweep, cols)
     rows = np.nonzero(
@@ -45,6 +49,7 @@ def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
 
     first, last = rounds.rounds[0]["reached"], rounds.rounds[-1]["reached"]
     assert last > first, lines
+    assert any("pairs of sites" in s for s in lines) == pairs
     d22 = names.index("D22")
     assert new.lists()[d22][0] != 120.0  # the wrong heading no longer comes first
     assert np.array_equal(new.choice[plan.fixed], plan.choice[plan.fixed])  # left alone

@@ -22,6 +22,12 @@ cell cannot change with its headings, so the two give a change's exact effect on
 whole sweep. Changes whose boats, before or after, never visit each other's sites are
 kept together (their effects add up); the others wait for the next round.
 
+After a round that kept nothing the next one moves two lists at once: for the two cells
+(open to change) that a failed run spent the most time in, every pair of alternatives
+on the failed runs that visited both, screened and checked as above. A beat that cycles
+between two cells can need both lists changed: a change of either alone moves the cycle,
+or breaks the runs that the other list brings home.
+
 A failed run costs a little more the less of its route it sailed (`_cost`), so that a
 change that moves a cycle on along a channel counts before the one that ends it; the
 check runs the likeliest breakages first (`PRECHECK_RUNS`).
@@ -62,6 +68,7 @@ class SweepRounds:
     rounds: list = field(default_factory=list)
     _targeted: set = field(default_factory=set)  # sites given lists for their winds
     _round_s: float = 0.0  # how long the next round is taken to last (s)
+    _pairs_next: bool = False  # the next round tries pairs (the last one kept nothing)
 
     def _run(self, plan: Plan, jobs, horizon_factor=None):
         """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
@@ -132,7 +139,7 @@ class SweepRounds:
         # loaded machine: the first run 5 minutes, the first round 10)
         self._round_s = 2.0 * (time.monotonic() - t0)
         self._say(started, cost, res, "the plan as it came")
-        tried: dict[int, set] = {}
+        tried: dict[tuple, set] = {}  # move's sites -> their options tried
         while time.monotonic() + self._round_s < deadline:
             t0 = time.monotonic()
             plan, cost, res, note = self._round(plan, cost, res, tried)
@@ -144,70 +151,72 @@ class SweepRounds:
 
     def _round(self, plan: Plan, cost, res, tried):
         """One round: (plan, cost, results, what it did), or a note of None when nothing
-        is left to try."""
+        is left to try. A move is a change of the lists of a few sites at once, keyed by
+        their indices: one site's, or, after a round that kept nothing, two sites' whose
+        cells a failed run spent most of its time in (a cycle between two cells that no
+        change of one of them ends)."""
         failed = res["outcome"] != "reached"
         if not failed.any():
             return plan, cost, res, None
         visited = res["time_in_site"] > 0
         blame = site_blame(plan, cost, res, by_time=True)
         plan = self._with_lists_for_failed_winds(plan, blame, visited & failed[:, None])
-        jobs, lanes = [], 0
-        for i in np.argsort(-blame, kind="stable"):
-            if blame[i] <= 0 or lanes >= SCREEN_LANES:
-                break
-            who = np.nonzero(visited[:, i] & failed)[0]
-            done = tried.setdefault(int(i), set())
-            for k in range(len(plan.options[i])):
-                if k == plan.choice[i] or k in done or not len(who):
-                    continue
-                if lanes + len(who) > SCREEN_LANES and jobs:
-                    break
-                choice = plan.choice.copy()
-                choice[i] = k
-                jobs.append((int(i), k, choice, who))
-                lanes += len(who)
+        # pairs after a round that kept nothing, or when no single move is left
+        jobs = self._pair_moves(plan, res, failed, tried) if self._pairs_next else []
+        if not jobs:
+            jobs = self._single_moves(plan, blame, visited & failed[:, None], tried)
+        if not jobs and not self._pairs_next:
+            jobs = self._pair_moves(plan, res, failed, tried)
         if not jobs:
             return plan, cost, res, None
+        pairs = len(jobs[0][0]) == 2
         screen, out = self._run(plan, [(c, who) for _, _, c, who in jobs], SCREEN_FACTOR)
-        # site: (gain, option, choice, the failed runs screened, their costs and results)
-        best: dict[int, tuple] = {}
+        # move: (gain, options, choice, the failed runs screened, their costs and results)
+        best: dict[tuple, tuple] = {}
         at = 0
-        for i, k, choice, who in jobs:
+        for key, opts, choice, who in jobs:
             part = slice(at, at + len(who))
             at += len(who)
             gain = float(screen[part].sum() - cost[who].sum())
-            tried[i].add(k)
-            if gain < -MIN_GAIN and gain < best.get(i, (0.0,))[0]:
-                best[i] = (gain, k, choice, who, screen[part], {n: v[part] for n, v in out.items()})
-        note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} sites"
+            tried.setdefault(key, set()).add(opts)
+            if gain < -MIN_GAIN and gain < best.get(key, (0.0,))[0]:
+                best[key] = (gain, opts, choice, who, screen[part], _part(out, part))
+        note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} " + (
+            "pairs of sites" if pairs else "sites"
+        )
+        self._pairs_next = False
         if not best:
+            self._pairs_next = not pairs
             return plan, cost, res, note + ", none better"
-        # the check, in full: each site's best change on the other runs through the site
+        # the check, in full: each move's best change on the other runs through its sites
         # (those that arrived: it must not break them) and on the failed ones that its
         # screen left running (an arrival or a collision before the screen's horizon is
         # the same in full: the runs are deterministic). It runs first what a change may
         # have fixed (the timeouts) and the PRECHECK_RUNS arrivals that spent the longest
-        # in the site (those its headings steer longest: the likeliest to break); a change
+        # in its sites (those its headings steer longest: the likeliest to break); a change
         # whose damage there already outweighs its gain is dropped without running the
         # rest (on Brest most of a round's time was the check of changes it then dropped)
         stands, first, later = {}, [], []
-        for i, (_, _, choice, screened, f_cost, f_res) in best.items():
+        for key, (_, _, choice, screened, f_cost, f_res) in best.items():
             keep = f_res["outcome"] != "timeout"  # the screen's results that stand
-            stands[i] = (screened[keep], f_cost[keep], {n: v[keep] for n, v in f_res.items()})
-            arrived = np.nonzero(visited[:, i] & ~failed)[0]
-            by_time = arrived[np.argsort(-res["time_in_site"][arrived, i], kind="stable")]
-            first.append((i, choice, np.concatenate([screened[~keep], by_time[:PRECHECK_RUNS]])))
-            later.append((i, choice, by_time[PRECHECK_RUNS:]))
+            stands[key] = (screened[keep], f_cost[keep], _part(f_res, keep))
+            sites = list(key)
+            arrived = np.nonzero(visited[:, sites].any(axis=1) & ~failed)[0]
+            spent = res["time_in_site"][arrived][:, sites].sum(axis=1)
+            by_time = arrived[np.argsort(-spent, kind="stable")]
+            first.append((key, choice, np.concatenate([screened[~keep], by_time[:PRECHECK_RUNS]])))
+            later.append((key, choice, by_time[PRECHECK_RUNS:]))
         checked = self._checked(plan, first, cost, stands)
         later = [c for c in later if checked[c[0]][0] < -MIN_GAIN]
         dropped = len(best) - len(later)
         effects = []
-        for i, (gain, who, c, r) in self._checked(plan, later, cost, checked).items():
+        for key, (gain, who, c, r) in self._checked(plan, later, cost, checked).items():
             if gain < -MIN_GAIN:
-                effects.append((gain, i, who, c, r))
+                effects.append((gain, key, who, c, r))
         if dropped:
             note += f"; {dropped} dropped at the first runs of their check"
         if not effects:
+            self._pairs_next = not pairs
             return plan, cost, res, note + f"; {len(best)} broke runs that arrived: none kept"
         new, cost, res = plan_copy(plan), cost.copy(), {k: np.array(v) for k, v in res.items()}
         # changes kept together must not see each other's boats, before or after: then
@@ -215,24 +224,73 @@ class SweepRounds:
         taken = np.zeros(len(cost), bool)
         seen = np.zeros(len(plan.points), bool)  # sites that the kept changes' boats visit
         changed = []
-        for _, i, who, c, r in sorted(effects, key=lambda e: e[0]):
+        for _, key, who, c, r in sorted(effects, key=lambda e: e[0]):
+            sites = list(key)
             visits = np.any(r["time_in_site"] > 0, axis=0) | np.any(visited[who], axis=0)
-            if taken[who].any() or seen[i] or visits[changed].any():
-                tried[i].discard(best[i][1])  # judged again next round
+            if taken[who].any() or seen[sites].any() or visits[changed].any():
+                tried[key].discard(best[key][1])  # judged again next round
                 continue
-            new.choice[i] = best[i][1]
+            new.choice[sites] = best[key][1]
             taken[who] = True
             seen |= visits
             cost[who] = c
             for k, v in r.items():
                 if k != "row":
                     res[k][who] = v
-            changed.append(i)
+            changed += sites
         for i in changed:  # the alternatives of sites seen by the same boats may help now
-            for j in list(tried):
-                if np.any(visited[:, i] & visited[:, j]):
-                    tried.pop(j, None)
+            for key in list(tried):
+                if np.any(visited[:, i][:, None] & visited[:, list(key)]):
+                    tried.pop(key, None)
         return new, cost, res, note + f"; changed {len(changed)} site(s)"
+
+    def _single_moves(self, plan: Plan, blame, failed_visits, tried) -> list:
+        """[(key, options, choice, runs)]: each untried alternative list of the sites most
+        to blame, on the failed runs that visited the site, up to `SCREEN_LANES` runs."""
+        jobs, lanes = [], 0
+        for i in np.argsort(-blame, kind="stable"):
+            if blame[i] <= 0 or lanes >= SCREEN_LANES:
+                break
+            who = np.nonzero(failed_visits[:, i])[0]
+            done = tried.get((int(i),), set())
+            for k in range(len(plan.options[i])):
+                if k == plan.choice[i] or (k,) in done or not len(who):
+                    continue
+                if lanes + len(who) > SCREEN_LANES and jobs:
+                    break
+                choice = plan.choice.copy()
+                choice[i] = k
+                jobs.append(((int(i),), (k,), choice, who))
+                lanes += len(who)
+        return jobs
+
+    def _pair_moves(self, plan: Plan, res, failed, tried) -> list:
+        """[(key, options, choice, runs)]: for the two cells open to change that each
+        failed run spent most of its time in (the pairs that hold the most failed runs
+        first), every untried change of both lists at once (one of them alone is a single
+        move), on the failed runs that visited both, up to `SCREEN_LANES` runs."""
+        t = np.where(plan.fixed, 0.0, np.asarray(res["time_in_site"], float))
+        order = np.argsort(-t, axis=1)[:, :2]
+        runs_of: dict[tuple, int] = {}  # pair of sites: the failed runs it holds most
+        for run in np.nonzero(failed)[0]:
+            i, j = sorted(int(s) for s in order[run])
+            if t[run, i] > 0 and t[run, j] > 0:
+                runs_of[(i, j)] = runs_of.get((i, j), 0) + 1
+        jobs, lanes = [], 0
+        for i, j in sorted(runs_of, key=lambda p: -runs_of[p]):
+            who = np.nonzero(failed & (t[:, i] > 0) & (t[:, j] > 0))[0]
+            done = tried.get((i, j), set())
+            for a in range(len(plan.options[i])):
+                for b in range(len(plan.options[j])):
+                    if a == plan.choice[i] or b == plan.choice[j] or (a, b) in done:
+                        continue
+                    if lanes + len(who) > SCREEN_LANES:
+                        return jobs
+                    choice = plan.choice.copy()
+                    choice[[i, j]] = (a, b)
+                    jobs.append(((i, j), (a, b), choice, who))
+                    lanes += len(who)
+        return jobs
 
     def _checked(self, plan: Plan, checks, cost, so_far) -> dict:
         """{site: (gain, runs, their costs, their results)} of each site's best change
@@ -271,3 +329,8 @@ class SweepRounds:
                 out = plan_copy(plan) if out is plan else out
                 out.options[i] = list(plan.options[i]) + extra
         return out
+
+
+def _part(results: dict, rows) -> dict:
+    """The results of some of the runs (a slice or a mask)."""
+    return {n: v[rows] for n, v in results.items()}
