@@ -284,7 +284,7 @@ class SweepRounds:
                 for b in range(len(plan.options[j])):
                     if a == plan.choice[i] or b == plan.choice[j] or (a, b) in done:
                         continue
-                    if lanes + len(who) > SCREEN_LANES:
+                    if lanes + len(who) > SCREEN_LANES and jobs:
                         return jobs
                     choice = plan.choice.copy()
                     choice[[i, j]] = (a, b)
@@ -293,9 +293,9 @@ class SweepRounds:
         return jobs
 
     def _checked(self, plan: Plan, checks, cost, so_far) -> dict:
-        """{site: (gain, runs, their costs, their results)} of each site's best change
-        after running ``checks`` [(site, choice, runs)] in full, on top of ``so_far``
-        {site: (..., runs, their costs, their results)} known already (the gain, if
+        """{move: (gain, runs, their costs, their results)} of each move's best change
+        after running ``checks`` [(move, choice, runs)] in full, on top of ``so_far``
+        {move: (..., runs, their costs, their results)} known already (the gain, if
         there, is recomputed)."""
         todo = [c for c in checks if len(c[2])]
         after, out = self._run(plan, [(c, who) for _, c, who in todo]) if todo else (0, {})
