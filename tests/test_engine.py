@@ -294,3 +294,35 @@ def test_a_long_tail_on_fewer_lanes_gives_the_same_results(tmp_path):
         np.testing.assert_array_equal(alive, y.alive)
         for f in ("x", "y", "theta", "site", "heading_idx"):
             np.testing.assert_array_equal(getattr(x, f)[alive], getattr(y, f)[alive])
+
+
+def test_refilled_lanes_give_each_chunk_exactly_as_run_alone(tmp_path, monkeypatch):
+    """A lane whose scenario ended takes the next one (verify.engine.stream): every
+    chunk's rows and tracks are those of the chunk run on its own lanes."""
+    import numpy as np
+
+    from verify.engine import stream as S
+    from verify.engine.runner import ChunkEngine
+
+    auto = 'horizon_s = "auto"\nhorizon_factor = 4.0\nhorizon_max_s = 3000.0'
+    c = load_campaign(tiny_campaign(tmp_path, [("horizon_s = 900.0", auto)]), chunk_size=128)
+    engine = ChunkEngine(c, compile_mission(c.mission), 128)
+    chunks = [(k, np.arange(k * 128, (k + 1) * 128)) for k in range(3)]
+    mixed = []
+    segment = S.Stream._segment
+
+    def watched(self):
+        mixed.append(len(set(self.lane_chunk[self.lane_chunk >= 0].tolist())))
+        segment(self)
+
+    monkeypatch.setattr(S.Stream, "_segment", watched)
+    streamed = list(engine.stream(chunks))
+    assert [k for k, _ in streamed] == [0, 1, 2]  # in order
+    assert max(mixed) > 1  # lanes of a chunk were refilled from the next
+    for (_, ids), (_, (table, tracks, run)) in zip(chunks, streamed, strict=True):
+        alone, alone_tracks, alone_run = engine.run(ids)
+        pd.testing.assert_frame_equal(alone.to_pandas(), table.to_pandas())
+        order = [("scenario_id", "ascending"), ("t_s", "ascending")]
+        pd.testing.assert_frame_equal(alone_tracks.sort_by(order).to_pandas(), tracks.to_pandas())
+        assert run["boat_steps"] == alone_run["boat_steps"] > 0
+    assert len(set(pd.concat([t.to_pandas() for _, (t, _, _) in streamed])["outcome"])) >= 2

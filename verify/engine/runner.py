@@ -1,9 +1,10 @@
 """Run a campaign into a results folder: chunk after chunk, resumable, with progress.
 
-Memory is bounded by the chunk: each chunk's rows are written (atomically) as soon as it
-ends, and nothing of it is kept. A killed run resumes from its part files (`--resume`)
-and computes every missing scenario exactly as an uninterrupted run would, because a
-scenario's randomness depends only on the seed and its id.
+Memory is bounded by the chunk: each chunk's rows are written (atomically) as soon as its
+last scenario ends, and nothing of it is kept; the lanes of ended scenarios take the next
+chunks' meanwhile (`verify.engine.stream`). A killed run resumes from its part files
+(`--resume`) and computes every missing scenario exactly as an uninterrupted run would,
+because a scenario's randomness depends only on the seed and its id.
 """
 
 from __future__ import annotations
@@ -218,17 +219,19 @@ def _run_locked(
         if look is not None:
             manifest["sequential"] = look.add(Counter(table.column("outcome").to_pylist()))
         R.write_manifest(out, manifest)
-        progress.chunk_done(table.num_rows)
+        progress.chunk_done(table.num_rows, run["boat_steps"])
         _stop_if_asked()
 
     try:
         if cluster is not None:
             _on_cluster(cluster, campaign, todo, size, manifest, write, log)
-        for chunk in [] if cluster is not None else todo:
+        decided = look is not None and look.decided  # a resumed folder may be decided
+        chunks = [] if cluster is not None or decided else todo
+        ranges = [(c, np.arange(c * size, min(n, (c + 1) * size))) for c in chunks]
+        for chunk, result in engine.stream(ranges, on_segment):
+            write(chunk, *result)
             if look is not None and look.decided:
                 break
-            ids = np.arange(chunk * size, min(n, (chunk + 1) * size))
-            write(chunk, *engine.run(ids, on_segment=on_segment))
     except (KeyboardInterrupt, Stopped) as e:
         progress.close()
         code = e.code if isinstance(e, Stopped) else 130
@@ -297,6 +300,13 @@ class ChunkEngine:
         self.segment = E.make_segment(campaign.block_steps)
         self.shard, replicate = _shardings(self.devices)
         self.ctx_d = jax.device_put(self.ctx, replicate)  # shared by every batch
+
+    def stream(self, chunks, on_segment=None):
+        """Run the campaign's ``chunks`` ([(chunk, ids)]) with each lane refilled as its
+        scenario ends (`verify.engine.stream`); yields (chunk, the result of `run`)."""
+        from verify.engine.stream import Stream
+
+        return Stream(self, chunks, on_segment)
 
     def run(self, ids, cols=None, on_segment=None):
         """Run the scenarios at positions ``ids`` (or given by ``cols``, explicit columns
@@ -536,37 +546,34 @@ def _scenarios_table(cols, rec, end, cm, campaign, ideal_s) -> pa.Table:
 
 
 def _tracks_table(ids, samples, steps: int, dt: float) -> pa.Table:
-    n = len(ids)
-    cols = {
-        k: []
-        for k in (
-            "scenario_id",
-            "t_s",
-            "x_m",
-            "y_m",
-            "heading_deg",
-            "speed_mps",
-            "site",
-            "heading_idx",
-        )
-    }
-    from model.angles import math_to_bearing
-
-    block = 0
+    n, parts, block = len(ids), [], 0
     for s in samples:
         alive = s.alive[:, :n]
         blocks = block + 1 + np.arange(alive.shape[0])
         block += alive.shape[0]
         b, i = np.nonzero(alive)
-        cols["scenario_id"].append(ids[i])
-        cols["t_s"].append(blocks[b] * steps * dt)
-        cols["x_m"].append(s.x[b, i].astype(np.float32))
-        cols["y_m"].append(s.y[b, i].astype(np.float32))
-        cols["heading_deg"].append(math_to_bearing(s.theta[b, i].astype(np.float32)))
-        cols["speed_mps"].append(s.v[b, i].astype(np.float32))
-        cols["site"].append(s.site[b, i].astype(np.int16))
-        cols["heading_idx"].append(s.heading_idx[b, i].astype(np.int16))
-    return pa.table({k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()})
+        parts.append(_track_columns(ids[i], blocks[b] * steps * dt, s, b, i))
+    names = ("scenario_id", "t_s", "x_m", "y_m", "heading_deg", "speed_mps", "site", "heading_idx")
+    return pa.table(
+        {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0) for k in names}
+    )
+
+
+def _track_columns(scenario_ids, t_s, s, b, i) -> dict:
+    """The tracks' columns of the samples ``s`` at blocks ``b`` of lanes ``i`` (each row's
+    scenario id and time given)."""
+    from model.angles import math_to_bearing
+
+    return {
+        "scenario_id": scenario_ids,
+        "t_s": t_s,
+        "x_m": s.x[b, i].astype(np.float32),
+        "y_m": s.y[b, i].astype(np.float32),
+        "heading_deg": math_to_bearing(s.theta[b, i].astype(np.float32)),
+        "speed_mps": s.v[b, i].astype(np.float32),
+        "site": s.site[b, i].astype(np.int16),
+        "heading_idx": s.heading_idx[b, i].astype(np.int16),
+    }
 
 
 class _Progress:
@@ -622,10 +629,12 @@ class _Progress:
                 rate=f"{self._rate() / 1e6:.2f} M boat-steps/s",
             )
 
-    def chunk_done(self, n: int):
+    def chunk_done(self, n: int, steps: int):
+        """A chunk of ``n`` scenarios and ``steps`` boat-steps written: no longer in flight."""
         self.base += n
-        self.steps_done += self.chunk_steps
-        self.current, self.chunk_steps = 0, 0
+        self.steps_done += steps
+        self.current = max(self.current - n, 0)
+        self.chunk_steps = max(self.chunk_steps - steps, 0)
         self._tell()
 
     def close(self):
