@@ -45,6 +45,8 @@ class _Chunk:
 
         self.chunk, self.ids = chunk, np.asarray(ids)
         self.cols = sample_columns(engine.campaign, self.ids)
+        # the scenarios' own ids (an explicit campaign's, not their positions)
+        self.sids = np.asarray(self.cols["scenario_id"])
         self.ideal_s, self.horizon = horizons(
             engine.campaign, engine.cm, engine.ideal, self.cols, len(self.ids)
         )
@@ -251,7 +253,7 @@ class Stream:
             m = self.lane_chunk[i] == ch
             c, bm, im = self.started[ch], b[m], i[m]
             t_s = (self.lane_block[im] + 1 + bm) * dt_block
-            c.tracks.append(_track_columns(c.ids[self.lane_pos[im]], t_s, s, bm, im))
+            c.tracks.append(_track_columns(c.sids[self.lane_pos[im]], t_s, s, bm, im))
         self.lane_block = self.lane_block + s.alive.shape[0]
         if self.on_segment is not None:
             self.on_segment(self.ended, self.ended_steps)
