@@ -179,26 +179,24 @@ class Stream:
             self._rebuild(running, full)
 
     def _rebuild(self, running: np.ndarray, size: int) -> None:
-        """A batch of ``size`` lanes: the running lanes kept, then scenarios that wait
-        (whole lane multiples of them while more wait, so that few shapes compile), then
-        inert copies of an ended lane. Gathered on the host: eager gathers over the
+        """A batch of ``size`` lanes: the running lanes kept, then scenarios that wait,
+        then inert copies of an ended lane. Gathered on the host: eager gathers over the
         state's hundred leaves would compile for every new number of lanes."""
         import jax
 
-        from verify.engine.simulate import LANE_MULTIPLE
-
         keep = np.nonzero(running)[0]
         take = min(len(self.pending), size - len(keep))
-        if take < len(self.pending):
-            take -= take % LANE_MULTIPLE
         picks = [self.pending.popleft() for _ in range(take)]
         n_pad = size - len(keep) - take
         parts, like = [], self.state
         if len(keep):
             parts.append(jax.tree.map(lambda a: _host(a)[keep], self.state))
         if picks:  # before any lane has ended, padded with inert copies of its last lane
-            like = self._fresh(picks, n_pad if self.state is None else 0)
-            parts.append(jax.tree.map(_host, like))
+            # made at the full batch's size, whatever their number: a new size of the
+            # eager initialisation compiles its hundreds of operations anew (1.4 s a time)
+            like = self._fresh(picks, self.engine.n_lanes - len(picks))
+            rows = len(picks) + (n_pad if self.state is None else 0)
+            parts.append(jax.tree.map(lambda a: _host(a)[:rows], like))
         if n_pad and self.state is not None:
             inert = np.repeat(np.nonzero(~running)[0][:1], n_pad)
             parts.append(jax.tree.map(lambda a: _host(a)[inert], self.state))
