@@ -296,9 +296,11 @@ def test_a_long_tail_on_fewer_lanes_gives_the_same_results(tmp_path):
             np.testing.assert_array_equal(getattr(x, f)[alive], getattr(y, f)[alive])
 
 
-def test_refilled_lanes_give_each_chunk_exactly_as_run_alone(tmp_path, monkeypatch):
+@pytest.mark.parametrize("lookahead", [4, 1])
+def test_refilled_lanes_give_each_chunk_exactly_as_run_alone(tmp_path, monkeypatch, lookahead):
     """A lane whose scenario ended takes the next one (verify.engine.stream): every
-    chunk's rows and tracks are those of the chunk run on its own lanes."""
+    chunk's rows and tracks are those of the chunk run on its own lanes (with a short
+    lookahead the batch also shrinks to a chunk's tail and grows again)."""
     import numpy as np
 
     from verify.engine import stream as S
@@ -316,6 +318,7 @@ def test_refilled_lanes_give_each_chunk_exactly_as_run_alone(tmp_path, monkeypat
         segment(self)
 
     monkeypatch.setattr(S.Stream, "_segment", watched)
+    monkeypatch.setattr(S, "LOOKAHEAD", lookahead)
     streamed = list(engine.stream(chunks))
     assert [k for k, _ in streamed] == [0, 1, 2]  # in order
     assert max(mixed) > 1  # lanes of a chunk were refilled from the next

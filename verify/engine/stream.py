@@ -171,7 +171,7 @@ class Stream:
         size, n_run = len(self.lane_chunk), int(running.sum())
         if self.pending:
             full = self.engine.n_lanes
-            due = self.state is None or size - n_run >= max(LANE_MULTIPLE, int(size * REFILL_SHARE))
+            due = self.state is None or full - n_run >= max(LANE_MULTIPLE, int(full * REFILL_SHARE))
         else:
             full = lanes(max(n_run, 1), len(self.engine.devices))
             due = full <= size // 2
@@ -191,13 +191,12 @@ class Stream:
         parts, like = [], self.state
         if len(keep):
             parts.append(jax.tree.map(lambda a: _host(a)[keep], self.state))
-        if picks:  # before any lane has ended, padded with inert copies of its last lane
+        if picks:  # then inert copies of the last of them
             # made at the full batch's size, whatever their number: a new size of the
             # eager initialisation compiles its hundreds of operations anew (1.4 s a time)
             like = self._fresh(picks, self.engine.n_lanes - len(picks))
-            rows = len(picks) + (n_pad if self.state is None else 0)
-            parts.append(jax.tree.map(lambda a: _host(a)[:rows], like))
-        if n_pad and self.state is not None:
+            parts.append(jax.tree.map(lambda a: _host(a)[: len(picks) + n_pad], like))
+        elif n_pad:  # a smaller batch: inert copies of a lane that has ended
             inert = np.repeat(np.nonzero(~running)[0][:1], n_pad)
             parts.append(jax.tree.map(lambda a: _host(a)[inert], self.state))
         joined = jax.tree.map(lambda *a: np.concatenate(a), *parts)
