@@ -180,8 +180,9 @@ class Stream:
 
     def _rebuild(self, running: np.ndarray, size: int) -> None:
         """A batch of ``size`` lanes: the running lanes kept, then scenarios that wait,
-        then inert copies of an ended lane. Gathered on the host: eager gathers over the
-        state's hundred leaves would compile for every new number of lanes."""
+        then inert lanes (copies of the last new one, or of an ended one). Gathered on the
+        host: eager gathers over the state's hundred leaves would compile for every new
+        number of lanes."""
         import jax
 
         keep = np.nonzero(running)[0]
