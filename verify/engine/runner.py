@@ -545,6 +545,18 @@ def _scenarios_table(cols, rec, end, cm, campaign, ideal_s) -> pa.Table:
     return pa.table(data)
 
 
+TRACK_COLUMNS = (
+    "scenario_id",
+    "t_s",
+    "x_m",
+    "y_m",
+    "heading_deg",
+    "speed_mps",
+    "site",
+    "heading_idx",
+)
+
+
 def _tracks_table(ids, samples, steps: int, dt: float) -> pa.Table:
     n, parts, block = len(ids), [], 0
     for s in samples:
@@ -553,9 +565,13 @@ def _tracks_table(ids, samples, steps: int, dt: float) -> pa.Table:
         block += alive.shape[0]
         b, i = np.nonzero(alive)
         parts.append(_track_columns(ids[i], blocks[b] * steps * dt, s, b, i))
-    names = ("scenario_id", "t_s", "x_m", "y_m", "heading_deg", "speed_mps", "site", "heading_idx")
+    return _tracks_of(parts)
+
+
+def _tracks_of(parts) -> pa.Table:
+    """The tracks table of pieces made by `_track_columns` (none: an empty table)."""
     return pa.table(
-        {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0) for k in names}
+        {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0) for k in TRACK_COLUMNS}
     )
 
 

@@ -24,16 +24,6 @@ import numpy as np
 
 LOOKAHEAD = 4  # chunks past the oldest unfinished one that may be started
 REFILL_SHARE = 1 / 8  # refill once at least this share of the lanes (or a lane multiple) ended
-TRACK_COLUMNS = (
-    "scenario_id",
-    "t_s",
-    "x_m",
-    "y_m",
-    "heading_deg",
-    "speed_mps",
-    "site",
-    "heading_idx",
-)
 
 
 class _Chunk:
@@ -72,11 +62,10 @@ class _Chunk:
         self.left -= len(pos)
 
     def tracks_table(self):
-        import pyarrow as pa
+        from verify.engine.runner import _tracks_of
 
-        cols = {k: np.concatenate([p[k] for p in self.tracks]) for k in TRACK_COLUMNS}
-        table = pa.table(cols if self.tracks else {k: np.zeros(0) for k in TRACK_COLUMNS})
-        return table.sort_by([("scenario_id", "ascending"), ("t_s", "ascending")])
+        order = [("scenario_id", "ascending"), ("t_s", "ascending")]
+        return _tracks_of(self.tracks).sort_by(order)
 
 
 class Stream:
@@ -202,16 +191,11 @@ class Stream:
             parts.append(jax.tree.map(lambda a: _host(a)[inert], self.state))
         joined = jax.tree.map(lambda *a: np.concatenate(a), *parts)
         self.state = jax.tree.map(_device(self.engine.shard), like, joined)
-        none = np.full(n_pad, -1)
-        self.lane_chunk = np.concatenate([self.lane_chunk[keep], [c for c, _ in picks], none])
-        self.lane_pos = np.concatenate([self.lane_pos[keep], [p for _, p in picks], none])
-        self.lane_block = np.concatenate(
-            [self.lane_block[keep], np.zeros(take + n_pad, np.int32)]
-        ).astype(np.int32)
-        self.lane_chunk, self.lane_pos = (
-            self.lane_chunk.astype(np.int64),
-            self.lane_pos.astype(np.int64),
-        )
+        new_chunk, new_pos = (np.array([x[j] for x in picks], np.int64) for j in (0, 1))
+        none = np.full(n_pad, -1, np.int64)
+        self.lane_chunk = np.concatenate([self.lane_chunk[keep], new_chunk, none])
+        self.lane_pos = np.concatenate([self.lane_pos[keep], new_pos, none])
+        self.lane_block = np.concatenate([self.lane_block[keep], np.zeros(take + n_pad, np.int32)])
 
     def _fresh(self, picks, n_pad: int):
         """(carry, keys, params) of new lanes for ``picks`` [(chunk, position)], then
@@ -221,7 +205,8 @@ class Stream:
         e = self.engine
         ch, pos = (np.array(v) for v in zip(*picks, strict=True))
         groups = [(self.started[c], pos[ch == c]) for c in dict.fromkeys(ch.tolist())]
-        cols = {k: np.concatenate([c.subset(p)[k] for c, p in groups]) for k in groups[0][0].cols}
+        subsets = [c.subset(p) for c, p in groups]
+        cols = {k: np.concatenate([sub[k] for sub in subsets]) for k in subsets[0]}
         horizon = np.concatenate(
             [c.horizon[p] for c, p in groups] + [np.full(n_pad, e.campaign.horizon_steps)]
         )
