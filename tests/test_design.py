@@ -708,3 +708,39 @@ def test_the_kept_lists_that_can_reach_land_are_the_ones_made_safe(tmp_path):
         for old, h in zip(lists[k], new, strict=True):
             assert h == old or (safe[old] < L.SAFE_LISTED and safe[h] >= L.SAFE_LISTED)
         assert new != lists[k]
+
+
+def test_a_heading_change_that_loses_runs_of_the_deterministic_sweep_is_not_kept(monkeypatch):
+    """A change the noisy rounds keep must not bring fewer of the sweep's runs home: on
+    Brest a repair's noisy rounds changed D39's list for a campaign gain and its audit
+    fell from 853 to 838 of 864. Here the second list helps every noisy boat; with a
+    sweep that says it loses runs it is not kept, with one that says it loses none it
+    is."""
+    import numpy as np
+
+    from model.angles import bearing_to_math
+
+    second = bearing_to_math(180.0)
+
+    class Sweep:
+        judge = _RowJudge(lambda first, row: 0.0)
+
+        def __init__(self, ok):
+            self.ok, self.asked = ok, []
+
+        def has_base(self, plan):
+            return True
+
+        def keeps(self, plan, trial):
+            self.asked.append(int(trial.choice[0]))
+            return self.ok, "sweep 10 -> 9 of 12 reach, 0 -> 0 lost"
+
+    for ok in (False, True):
+        judge = _RowJudge(lambda first, row: 0.0 if np.isclose(first, second) else 1.0)
+        plan, search = _one_site_search(monkeypatch, (), judge)
+        plan.options = [[[0.0, 90.0], [180.0, 270.0]]]
+        search.sweep = Sweep(ok)
+        cost, res = search.evaluate(plan)
+        out, *_ = search._heading_round(plan, cost, res, {})
+        assert search.sweep.asked == [1]
+        assert (out.choice[0] == 1) == ok

@@ -57,3 +57,10 @@ def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
     _, fresh = rounds._run(new, [(new.choice, np.arange(judge.n))])
     assert int(np.sum(fresh["outcome"] == "reached")) == last
     assert any("deterministic runs reach the target" in s for s in lines)
+    # the noisy rounds' check: the defect put back is worse on the sweep, and the counts
+    # it gives, from the runs through the changed sites only, are those of the plan as it
+    # came (its first round)
+    ok, counts = rounds.keeps(new, plan)
+    assert not ok
+    assert counts.startswith(f"sweep {last} -> {first} of {judge.n} reach"), counts
+    assert rounds.keeps(new, new)[0] and rounds.has_base(new)

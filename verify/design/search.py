@@ -13,7 +13,9 @@ Each round (coordinate descent over the discrete choices):
    cannot change, see `verify.design.evaluate`), all in one batch;
 3. every site's best improving alternative is applied; the improvements together and
    the best one alone run side by side (two changed sites seen by the same boats may
-   undo each other), and the better of the two is kept.
+   undo each other), and the better of the two is kept if it also lowers the cost of
+   held-out scenarios (`Search._confirmed`) and brings no fewer of the deterministic
+   sweep's runs to the target (`verify.design.sweep_rounds.SweepRounds.keeps`).
 
 Before the heading rounds, once, a few settings of the sail's trim range, the course
 check, the rudder and the site margins (each site's own: the widest its headings allow,
@@ -480,9 +482,10 @@ class Search:
         """The judge's rows of the held-out scenarios (none before `focus_on`)."""
         return np.arange(self.judge.n)[len(self.training_rows()) :]
 
-    def _confirmed(self, plan: Plan, trial: Plan) -> bool:
+    def _confirmed(self, plan: Plan, trial: Plan) -> tuple[bool, tuple]:
         """Whether ``trial`` (``plan`` with some sites' lists changed) also costs less
-        than ``plan`` on the held-out scenarios, by more than MIN_GAIN. Of the many
+        than ``plan`` on the held-out scenarios, by more than MIN_GAIN, and the held-out
+        (trial, cost, results) to keep (`_held`) if the trial is kept. Of the many
         changes a round tries, the one kept is the one that did best on the training
         boats, partly by luck (a changed heading moves a boat's whole run, and a boat
         that failed by its noise may then arrive by it): on Brest, 35 minutes of rounds
@@ -501,10 +504,8 @@ class Search:
             ((cost[who], part),) = self.evaluate_side_by_side([trial], rows[who])
             for k, v in part.items():
                 out[k][who] = v
-        ok = cost.sum() < base.sum() - MIN_GAIN
-        if ok:  # off its changed sites the trial's results are the plan's
-            self._held = (trial, cost, out)
-        return bool(ok)
+        # off its changed sites the trial's results are the plan's
+        return bool(cost.sum() < base.sum() - MIN_GAIN), (trial, cost, out)
 
     def training_part(self, res):
         """(cost, results) on the training sample, from results on the whole pilot."""
@@ -578,21 +579,43 @@ class Search:
         k = int(np.argmin([c.sum() for c, _ in outs]))  # a tie: together
         trial, (t_cost, t_res) = trials[k], outs[k]
         changed = [int(i) for i in np.nonzero(trial.choice != plan.choice)[0]]
-        if len(self.holdout_rows()) and not self._confirmed(plan, trial):
-            self._say(
-                "headings",
-                plan,
-                cost,
-                f"changed {len(changed)} site(s) for the training scenarios, not confirmed "
-                "on the held-out ones: not kept",
-            )
-            return plan, cost, res, True
+        held = None
+        if len(self.holdout_rows()):
+            ok, held = self._confirmed(plan, trial)
+            if not ok:
+                self._say(
+                    "headings",
+                    plan,
+                    cost,
+                    f"changed {len(changed)} site(s) for the training scenarios, not "
+                    "confirmed on the held-out ones: not kept",
+                )
+                return plan, cost, res, True
+        counts = ""
+        if self.sweep is not None:
+            # a sweep not run yet runs in full first: with no time left for that, the
+            # change cannot be checked, and is not kept (the budget is the user's)
+            if not (self.sweep.has_base(plan) or self.time_left(self.sweep.judge.n)):
+                ok, counts = False, "no time left to run the sweep"
+            else:
+                ok, counts = self.sweep.keeps(plan, trial)
+            if not ok:
+                self._say(
+                    "headings",
+                    plan,
+                    cost,
+                    f"changed {len(changed)} site(s) for the noisy scenarios, not kept on "
+                    f"the deterministic sweep ({counts})",
+                )
+                return plan, cost, res, True
+            counts = f" ({counts})"
+        self._held = held or self._held
         for i in changed:  # sites seen by the same boats: their alternatives may help now
             seen = visited[:, i]
             for j in range(len(plan.points)):
                 if np.any(seen & visited[:, j]):
                     tried.pop(j, None)
-        self._say("headings", trial, t_cost, f"changed {len(changed)} site(s)")
+        self._say("headings", trial, t_cost, f"changed {len(changed)} site(s){counts}")
         return trial, t_cost, t_res, True
 
     def _controller_round(self, plan: Plan):

@@ -69,6 +69,7 @@ class SweepRounds:
     _targeted: set = field(default_factory=set)  # sites given lists for their winds
     _round_s: float = 0.0  # how long the next round is taken to last (s)
     _pairs_next: bool = False  # the next round tries pairs (the last one kept nothing)
+    _base: tuple | None = None  # (plan, cost, results) on every run, for `keeps`
 
     def _run(self, plan: Plan, jobs, horizon_factor=None):
         """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
@@ -147,7 +148,46 @@ class SweepRounds:
             if note is None:
                 break
             self._say(started, cost, res, note)
+        self._base = (plan, cost, res)
         return plan
+
+    def has_base(self, plan: Plan) -> bool:
+        """Whether the sweep's results of ``plan`` are known (`keeps` need not run it)."""
+        return self._base is not None and self._base[0] is plan
+
+    def keeps(self, plan: Plan, trial: Plan) -> tuple[bool, str]:
+        """Whether ``trial`` (``plan`` with some sites' lists changed) brings at least as
+        many of the sweep's runs to the target as ``plan`` and loses no more of them, and
+        a note of the counts. The noisy rounds keep a change for what it does on noisy
+        boats, where it may undo what the sweep's rounds won: on Brest, a repair's noisy
+        rounds changed D39's list for a campaign gain and the audit fell from 853 to 838
+        of 864 runs, the north-north-west winds failing again. Only the runs that entered
+        a changed site run again (the others cannot change)."""
+        from verify.design.mission_file import compiled
+        from verify.design.search import _sites
+
+        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)
+        if not self.has_base(plan):
+            everyone = np.arange(self.judge.n)
+            self._base = (plan, *self._run(plan, [(plan.choice, everyone)]))
+        _, cost, res = self._base
+        changed = np.nonzero(trial.choice != plan.choice)[0]
+        who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
+        out = {k: np.array(v) for k, v in res.items()}
+        new_cost = cost.copy()
+        if len(who):
+            new_cost[who], part = self._run(trial, [(trial.choice, who)])
+            for k, v in part.items():
+                if k != "row":
+                    out[k][who] = v
+        before, after = _counts(res), _counts(out)
+        ok = after[0] >= before[0] and after[1] <= before[1]
+        if ok:
+            self._base = (trial, new_cost, out)
+        return ok, (
+            f"sweep {before[0]} -> {after[0]} of {self.judge.n} reach, "
+            f"{before[1]} -> {after[1]} lost"
+        )
 
     def _round(self, plan: Plan, cost, res, tried):
         """One round: (plan, cost, results, what it did), or a note of None when nothing
@@ -329,6 +369,11 @@ class SweepRounds:
                 out = plan_copy(plan) if out is plan else out
                 out.options[i] = list(plan.options[i]) + extra
         return out
+
+
+def _counts(res) -> tuple[int, int]:
+    """(runs that reach the target, runs lost: collisions and escapes)."""
+    return int(np.sum(res["outcome"] == "reached")), int(np.sum(np.isin(res["outcome"], HARD)))
 
 
 def _part(results: dict, rows) -> dict:
