@@ -65,7 +65,6 @@ def profile(campaign_path: str, lanes: int) -> tuple[dict, dict, int]:
     segment = E.make_segment(campaign.block_steps, 1)
     keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(lanes), lanes)
     carry = E.init_carry(start, params, ctx, padding)
-    (params,) = E.lean_params((params,))  # the step the engine runs (`E.compiled`)
     exe = segment.lower(carry, keys, params, ctx, 0).compile()
     carry, _ = exe(carry, keys, params, ctx, 0)
     jax.block_until_ready(carry)

@@ -244,34 +244,6 @@ PAPER = dict(
 )
 
 
-# Features that do nothing where their parameter is 0 ("0: off"; ``rudder_ki``: no
-# integral). Where every lane of a batch has one off, `lean` sets its parameter to None
-# and the step leaves its code out: vectorized, a feature no lane uses still costs its
-# operations in every lane-step (XLA:CPU computes every select's both sides).
-OPTIONAL = ("irons_memory", "check_slow", "resume", "keep_heading", "rudder_ki", "sweep_stop")
-
-
-def lean(cp: ControllerParams) -> ControllerParams:
-    """``cp`` (a batch's, one value per lane; host or device arrays) with each feature of
-    OPTIONAL that no lane uses set to None. None is no leaf of a pytree: the step compiled
-    for these parameters is another one, without that feature's code, and gives the same
-    results (see each None in `controller_step`). ``check_slow`` is left out only where
-    every ``check_tol`` is at most 90 deg: then a heading made good backward is a miss
-    anyway."""
-
-    def unused(name):  # a negative value is off too, but an integral gain is a gain
-        v = getattr(cp, name)
-        if v is None:
-            return True
-        v = np.asarray(v)
-        return not np.any(v != 0.0 if name == "rudder_ki" else v > 0.0)
-
-    off = {name: None for name in OPTIONAL if unused(name)}
-    if "check_slow" in off and np.any(np.asarray(cp.check_tol) > 0.5 * math.pi):
-        del off["check_slow"]
-    return cp._replace(**off)
-
-
 class ControllerState(NamedTuple):
     """Everything the controller remembers between ticks."""
 
@@ -431,18 +403,14 @@ def sheet_command(cs: ControllerState, cp: ControllerParams):
     k = jnp.floor(late / (cp.sail_settle + cp.sail_dwell)).astype(jnp.int32) % cp.sweep_n
     held = cp.sheet_min + step * k
     search = jnp.where(cs.phase == SWEEP, sweep, jnp.where(cs.phase == TRY, trial, cs.best_sheet))
-    held = jnp.where(unpinning, held, search)
-    if cp.irons_memory is None:  # no lane bears away from irons
-        return held
     # no way on a moment ago: a tight sheet, whose sail turns the bow off the wind
-    return jnp.where(cs.bearing_away, cp.irons_sheet, held)
+    return jnp.where(cs.bearing_away, cp.irons_sheet, jnp.where(unpinning, held, search))
 
 
 def rudder_law(e, cp: ControllerParams, integral=0.0):
     """Rudder (rad) for a heading error e = wrap(target - compass) (rad) and the error's
     integral (rad s): saturated PI, full lock toward the target past 90 degrees."""
-    u = cp.rudder_gain * e if cp.rudder_ki is None else cp.rudder_gain * e + cp.rudder_ki * integral
-    prop = -jnp.clip(u, -cp.rudder_max, cp.rudder_max)
+    prop = -jnp.clip(cp.rudder_gain * e + cp.rudder_ki * integral, -cp.rudder_max, cp.rudder_max)
     lock = jnp.where(e >= 0.0, -cp.rudder_max, cp.rudder_max)
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
 
@@ -531,10 +499,7 @@ def _sail_search(
     keep_best = (in_sweep | in_try) & better  # the trial beats the best: it becomes the best
     # the sheets go from tight to loose: one much slower than the best is past it, and
     # looser ones would only slow the boat further (a close-hauled boat to a stop)
-    past = False
-    if cp.sweep_stop is not None:
-        slower = speed < cp.sweep_stop * cs.best_speed
-        past = (cp.sweep_stop > 0.0) & (cs.best_speed > 0.0) & slower
+    past = (cp.sweep_stop > 0.0) & (cs.best_speed > 0.0) & (speed < cp.sweep_stop * cs.best_speed)
     phase_next = jnp.where(
         in_sweep,
         jnp.where((sweep_idx >= cp.sweep_n) | past, TRY, SWEEP),
@@ -552,11 +517,7 @@ def _sail_search(
     # end of the wait.
     next_trial = done | start
     # the boat's recent best speed on any heading: what a heading it is worth holding makes
-    # (for the slow check only)
-    fading, fast = cs.fast, cs.fast
-    if cp.check_slow is not None:
-        fading = cs.fast * (1.0 - dt / cp.fast_memory)
-        fast = jnp.where(done, jnp.maximum(fading, speed), fading)
+    fading = cs.fast * (1.0 - dt / cp.fast_memory)
 
     new = dict(
         phase=jnp.where(start, SWEEP, jnp.where(done, phase_next, cs.phase)),
@@ -572,7 +533,7 @@ def _sail_search(
         off_course_t=jnp.where(
             compass_ok, jnp.where(on_course, 0.0, cs.off_course_t + dt), cs.off_course_t
         ),
-        fast=fast,
+        fast=jnp.where(done, jnp.maximum(fading, speed), fading),
     )
     # A heading change restarts the search: wait for the boat to come on course, holding
     # the trim it had (best_sheet is kept), then sweep; or, for a close new target,
@@ -594,31 +555,6 @@ def _sail_search(
         fast=fading,
     )
     return {k: jnp.where(restart, reset[k], v).astype(v.dtype) for k, v in new.items()}
-
-
-def _irons(cs: ControllerState, r, cp: ControllerParams, dt, slow, old_target):
-    """The estimate of the wind's direction from stalls (see "Turning away from irons"):
-    (upwind, its age, the age of the last failed tack, bearing away, the estimate known,
-    gybing). ``slow``: a stall window ended with the boat slower than ``stall_speed``."""
-    if cp.irons_memory is None:  # off in every lane: never known, never bearing away
-        return cs.upwind, cs.upwind_age, cs.tack_age, cs.bearing_away, False, False
-    # a boat that turned through more than irons_clear in the window was spinning (bearing
-    # away, or round after it), not lying in irons: its compass says nothing of the wind
-    steady = jnp.abs(wrap_pi(r.compass - cs.stall_heading)) <= cp.irons_clear
-    no_way = slow & r.compass_ok & steady
-    upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
-    upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
-    known = upwind_age < cp.irons_memory
-    # no way on while still turning toward the target: the boat could not tack through
-    # the wind; with irons_tack its next turns across the estimate go the long way round
-    # (gybes) only after such a failure, without it always while the estimate is known
-    failed_tack = no_way & (jnp.abs(wrap_pi(old_target - r.compass)) > cp.sail_on_course)
-    tack_age = jnp.where(failed_tack, 0.0, cs.tack_age + dt).astype(cs.tack_age.dtype)
-    gybing = known & ((cp.irons_tack <= 0.0) | (tack_age < cp.irons_memory))
-    clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
-    bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
-    bearing_away = bearing_away & (cp.irons_memory > 0.0)
-    return upwind, upwind_age, tack_age, bearing_away, known, gybing
 
 
 def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams, dt):
@@ -649,8 +585,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     dist = jnp.sqrt(dx * dx + dy * dy)
     missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
     # ... or on course but slow: far below what the boat made on its best recent heading
-    if cp.check_slow is not None:
-        missed = missed | (along < cp.check_slow * cs.fast * cp.check_window)
+    missed = missed | (along < cp.check_slow * cs.fast * cp.check_window)
     # stall check: every stall_window of GPS time, a boat that moved less than
     # stall_speed * stall_window has no way on: its compass is the new estimate of the
     # wind's direction. During the grace period, a boat on its heading (by the compass)
@@ -664,33 +599,45 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     reach = cp.stall_speed * cp.stall_window
     slow = sx * sx + sy * sy < reach * reach
     stalled = slow & on_old
-    irons = _irons(cs, r, cp, dt, window_due & slow, old_target)
-    upwind, upwind_age, tack_age, bearing_away, known, gybing = irons
+    # a boat that turned through more than irons_clear in the window was spinning (bearing
+    # away, or round after it), not lying in irons: its compass says nothing of the wind
+    steady = jnp.abs(wrap_pi(r.compass - cs.stall_heading)) <= cp.irons_clear
+    no_way = window_due & slow & r.compass_ok & steady
+    upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
+    upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
+    known = upwind_age < cp.irons_memory
+    # no way on while still turning toward the target: the boat could not tack through
+    # the wind; with irons_tack its next turns across the estimate go the long way round
+    # (gybes) only after such a failure, without it always while the estimate is known
+    failed_tack = no_way & (jnp.abs(wrap_pi(old_target - r.compass)) > cp.sail_on_course)
+    tack_age = jnp.where(failed_tack, 0.0, cs.tack_age + dt).astype(cs.tack_age.dtype)
+    gybing = known & ((cp.irons_tack <= 0.0) | (tack_age < cp.irons_memory))
+    clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
+    bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
+    bearing_away = bearing_away & (cp.irons_memory > 0.0)
     switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
-    entered = 0  # the heading index taken in a new site
-    left_site, left_idx = cs.left_site, cs.left_idx
-    if cp.resume is not None:
-        # back in the site it has just left, the boat takes the heading it held there
-        entered = jnp.where((cp.resume > 0.0) & (site == cs.left_site), cs.left_idx, 0)
-        left_site = jnp.where(site_changed, cs.site, cs.left_site).astype(jnp.int32)
-        left_idx = jnp.where(site_changed, cs.heading_idx, cs.left_idx).astype(jnp.int32)
-    if cp.keep_heading is not None:
-        # a new site that lists (near enough) a heading that works keeps it: a beat holds
-        # its tack across cells instead of trying each cell's first heading again
-        gap = jnp.abs(wrap_pi(lookup.headings[at] - old_target))
-        listed = (jnp.arange(gap.shape[-1]) < count) & (gap < cp.keep_heading)
-        kept = site_changed & (cs.site >= 0) & on_old & listed.any()
-        entered = jnp.where(kept, jnp.argmin(jnp.where(listed, gap, jnp.inf)), entered)
+    # back in the site it has just left, the boat takes the heading it held there
+    resumed = (cp.resume > 0.0) & (site == cs.left_site)
+    # a new site that lists (near enough) a heading that works keeps it: a beat holds its
+    # tack across cells instead of trying each cell's first heading again
+    gap = jnp.abs(wrap_pi(lookup.headings[at] - old_target))
+    listed = (jnp.arange(gap.shape[-1]) < count) & (gap < cp.keep_heading)
+    kept = site_changed & (cs.site >= 0) & on_old & listed.any()
     heading_idx = jnp.where(
-        site_changed, entered, jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx)
+        site_changed,
+        jnp.where(
+            kept, jnp.argmin(jnp.where(listed, gap, jnp.inf)), jnp.where(resumed, cs.left_idx, 0)
+        ),
+        jnp.where(switched, (cs.heading_idx + 1) % count, cs.heading_idx),
     ).astype(jnp.int32)
+    left_site = jnp.where(site_changed, cs.site, cs.left_site).astype(jnp.int32)
+    left_idx = jnp.where(site_changed, cs.heading_idx, cs.left_idx).astype(jnp.int32)
     restart = site_changed | switched
-    if cp.irons_memory is not None:
-        heading_idx = jnp.where(
-            restart,
-            skip_upwind(lookup.headings[at], count, heading_idx, upwind, known, cp),
-            heading_idx,
-        ).astype(jnp.int32)
+    heading_idx = jnp.where(
+        restart,
+        skip_upwind(lookup.headings[at], count, heading_idx, upwind, known, cp),
+        heading_idx,
+    ).astype(jnp.int32)
     check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))
     # With no grace period the checkpoint is the fix at the heading change itself.
     move_check = restart | grace_over | due
@@ -716,11 +663,9 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     # 5. Rudder: PI on the heading error (the long way round, away from irons); the
     # integral restarts with the heading.
     steering = r.compass_ok & (site >= 0)
-    turn = error if cp.irons_memory is None else turn_error(error, r.compass, upwind, gybing, cp)
-    integral = cs.rudder_i
-    if cp.rudder_ki is not None:
-        integral = jnp.where(restart, 0.0, cs.rudder_i)
-        integral = integrate_error(integral, turn, cp, dt, steering).astype(cs.rudder_i.dtype)
+    turn = turn_error(error, r.compass, upwind, gybing, cp)
+    integral = jnp.where(restart, 0.0, cs.rudder_i)
+    integral = integrate_error(integral, turn, cp, dt, steering).astype(cs.rudder_i.dtype)
     rudder = jnp.where(steering, rudder_law(turn, cp, integral), cs.rudder).astype(cs.rudder.dtype)
 
     new = cs._replace(

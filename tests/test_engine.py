@@ -172,47 +172,6 @@ def test_a_second_chunk_does_not_recompile(tmp_path):
     assert segment._cache_size() == 1
 
 
-def test_the_step_without_the_unused_features_gives_the_same_lanes(tmp_path):
-    """A feature of the controller that no lane of a batch uses (its parameter 0) is left
-    out of the compiled step (`E.compiled` strips it, `model.controller.lean`): the tiny
-    bay's controller has all six off. Its lanes after 300 s are bit for bit those
-    of the step with every feature's code in (the plain jitted segment), and the step
-    without them is smaller."""
-    import numpy as np
-
-    from model.controller import OPTIONAL
-
-    c = load_campaign(tiny_campaign(tmp_path, SHORT), scenarios=128, chunk_size=128)
-    cm = compile_mission(c.mission)
-    ctx = E.make_context(cm, c.dt_s, c.horizon_steps)
-    segment = E.make_segment(c.block_steps, blocks=10)
-    keys, params, start, padding, _ = E.prepare_batch(c, cm, range(128), 128)
-    carry = E.init_carry(start, params, ctx, padding)
-    (lean,) = E.lean_params((params,))
-    assert all(getattr(lean.controller, name) is None for name in OPTIONAL)
-    fn, _ = E.compiled(segment, carry, keys, params, ctx, 0)
-    full = lean_out = (carry, None)
-    for first in range(0, 3000 // c.block_steps, 10):  # 300 s
-        full = segment(full[0], keys, params, ctx, first)
-        lean_out = fn(lean_out[0], keys, params, ctx, first)
-    # what only the features left out read stays as it was in the lean step
-    unread = {"upwind", "upwind_age", "tack_age", "bearing_away", "left_site", "left_idx"}
-    unread |= {"rudder_i", "fast"}
-    (c_full, s_full), (c_lean, s_lean) = full, lean_out
-    ctrl = [f for f in c_full.sim.ctrl._fields if f not in unread]
-    pairs = [(c_full.sim._replace(ctrl=None), c_lean.sim._replace(ctrl=None))]
-    pairs += [(c_full.rec, c_lean.rec), (s_full, s_lean)]
-    pairs += [(getattr(c_full.sim.ctrl, f), getattr(c_lean.sim.ctrl, f)) for f in ctrl]
-    for x, y in pairs:
-        for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    rec = c_full.rec  # the boats changed sites and headings, and swept their sails
-    assert np.asarray(rec.site_changes).sum() > 0 and np.asarray(rec.heading_switches).sum() > 0
-    assert np.asarray(rec.sail_sweeps).sum() > 0
-    size = lambda p: len(segment.lower(carry, keys, p, ctx, 0).as_text())  # noqa: E731
-    assert size(lean) < 0.9 * size(params)
-
-
 CLIFF = {
     "type": "Polygon",
     "coordinates": [[[0, 2000], [3000, 2000], [3000, 3000], [0, 3000], [0, 2000]]],

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from model.angles import wrap_pi
-from model.controller import Lookup, lean, make_lookup
+from model.controller import Lookup, make_lookup
 from model.line_following import Route
 from model.sensors import SensorNoise, VaneNoise
 from model.step import SimParams, SimState, StepNoise, cast_floats, sim_init, step, uses_vane
@@ -375,38 +375,20 @@ def _signature(x):
     return (type(x), np.shape(x), np.result_type(x))
 
 
-def lean_params(args):
-    """``args`` with each `SimParams` among them stripped of the controller's features that
-    none of its lanes uses (`model.controller.lean`: the step compiled for them leaves
-    their code out; the same results)."""
-
-    def one(a):
-        if isinstance(a, SimParams) and not uses_vane(a.controller):
-            return a._replace(controller=lean(a.controller))
-        return a
-
-    return tuple(one(a) for a in args)
-
-
 def compiled(fn, *args):
     """(``fn`` lowered and compiled for the shapes, dtypes and shardings of ``args``,
-    seconds spent compiling: 0.0 when this process had compiled it already). The
-    parameters among ``args`` go through `lean_params`, at the compile and at each call
-    (the function returned takes the same arguments as ``fn``)."""
-    args = lean_params(args)
+    seconds spent compiling: 0.0 when this process had compiled it already)."""
     leaves, tree = jax.tree.flatten(args)
     key = (fn, tree, tuple(_signature(x) for x in leaves))
-    took = 0.0
     if key in _COMPILED:
         _COMPILED.move_to_end(key)
-    else:
-        t0 = time.perf_counter()
-        _COMPILED[key] = fn.lower(*args).compile()
-        while len(_COMPILED) > _COMPILED_KEEP:
-            _COMPILED.popitem(last=False)
-        took = round(time.perf_counter() - t0, 3)
-    exe = _COMPILED[key]
-    return (lambda *a: exe(*lean_params(a))), took
+        return _COMPILED[key], 0.0
+    t0 = time.perf_counter()
+    exe = fn.lower(*args).compile()
+    _COMPILED[key] = exe
+    while len(_COMPILED) > _COMPILED_KEEP:
+        _COMPILED.popitem(last=False)
+    return exe, round(time.perf_counter() - t0, 3)
 
 
 def lanes(n: int, devices: int = 1) -> int:
@@ -489,7 +471,6 @@ def run_to_end(
     n_lanes = int(carry.rec.outcome.shape[0])
     devices = len(jax.tree.leaves(keys)[0].sharding.device_set) if compact is not None else 1
     index = np.arange(n_lanes)  # the original lane of each lane of the batch now running
-    (params,) = lean_params((params,))  # the compacted tail's step too (`compact`)
     keys0, params0 = keys, params
     full = None  # the whole batch, numpy, once compaction has begun
     run = compiled
