@@ -186,6 +186,22 @@ class Judge:
         return cost if self.weights is None else cost * self.weights[res["row"]]
 
 
+def through_changed(plan, trial, cost, res, run):
+    """(cost, results) of ``trial`` (``plan`` with some sites' lists changed) on the runs
+    of ``plan``'s ``cost`` and ``res``: only the runs that entered a changed site run
+    again (``run(who)``: their cost and results), since a boat that never entered a cell
+    behaves the same whatever that cell's headings are; the others keep ``plan``'s."""
+    changed = np.nonzero(trial.choice != plan.choice)[0]
+    who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
+    cost, out = cost.copy(), {k: np.array(v) for k, v in res.items()}
+    if len(who):
+        cost[who], part = run(who)
+        for k, v in part.items():
+            if k != "row":  # the same runs
+                out[k][who] = v
+    return cost, out
+
+
 def focused_rows(failed, size: int, rng) -> tuple[np.ndarray, np.ndarray]:
     """A stratified sample of a pilot run: (rows, weights). ``failed`` [P] bool says which
     pilot scenarios failed; the sample has at most ``size`` rows: every failure while they

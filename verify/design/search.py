@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from verify.design import layout as L
-from verify.design.evaluate import HARD, Judge, focused_rows, heading_table
+from verify.design.evaluate import HARD, Judge, focused_rows, heading_table, through_changed
 
 # controller settings tried once (mission-file units in the names, model units in the values)
 CONTROLLER_TRIES = (
@@ -497,14 +497,9 @@ class Search:
             ((base, res),) = self.evaluate_side_by_side([plan], rows)
             self._held = (plan, base, res)
         _, base, res = self._held
-        changed = np.nonzero(trial.choice != plan.choice)[0]
-        who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
-        cost, out = base.copy(), {k: np.array(v) for k, v in res.items()}
-        if len(who):
-            ((cost[who], part),) = self.evaluate_side_by_side([trial], rows[who])
-            for k, v in part.items():
-                out[k][who] = v
-        # off its changed sites the trial's results are the plan's
+        cost, out = through_changed(
+            plan, trial, base, res, lambda who: self.evaluate_side_by_side([trial], rows[who])[0]
+        )
         return bool(cost.sum() < base.sum() - MIN_GAIN), (trial, cost, out)
 
     def training_part(self, res):

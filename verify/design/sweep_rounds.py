@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from verify.design.evaluate import HARD
+from verify.design.evaluate import HARD, through_changed
 from verify.design.search import MIN_GAIN, Plan, plan_copy, site_blame
 
 SCREEN_LANES = 1024  # lanes of one screening batch
@@ -171,15 +171,9 @@ class SweepRounds:
             everyone = np.arange(self.judge.n)
             self._base = (plan, *self._run(plan, [(plan.choice, everyone)]))
         _, cost, res = self._base
-        changed = np.nonzero(trial.choice != plan.choice)[0]
-        who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
-        out = {k: np.array(v) for k, v in res.items()}
-        new_cost = cost.copy()
-        if len(who):
-            new_cost[who], part = self._run(trial, [(trial.choice, who)])
-            for k, v in part.items():
-                if k != "row":
-                    out[k][who] = v
+        new_cost, out = through_changed(
+            plan, trial, cost, res, lambda who: self._run(trial, [(trial.choice, who)])
+        )
         before, after = _counts(res), _counts(out)
         ok = after[0] >= before[0] and after[1] <= before[1]
         if ok:
