@@ -167,13 +167,24 @@ class Lookup(NamedTuple):
     # the controller's site_margin there. A designed mission gives open water a wide one
     # (a beat's tacks far apart) and the shore a narrow one (no heading held onto land).
     margins: jnp.ndarray | None = None  # [S]
+    # Optional (None: no guard): each heading's shore guard, computed offline where a
+    # heading reaches land from a corner of the cell (`verify.design.guard`): the heading is
+    # given up where the fix lies more than c metres from the reference point in the
+    # direction (east, north) of the shore it would reach, instead of the whole cell
+    # giving it up. [..., 0:2] the unit vector, [..., 2] c (m; inf: no guard).
+    guard: jnp.ndarray | None = None  # [S, H, 3]
 
 
-def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None, margins=None) -> Lookup:
+def make_lookup(
+    points, headings, counts, dtype=jnp.float32, grid=None, margins=None, guard=None
+) -> Lookup:
     """The table from reference points (m), headings (rad) and counts; padding becomes 0.
     Leading axes are kept: [n, S, H] headings and [n, S] counts give n tables. ``grid``:
     a `verify.missions.site_grid.SiteGrid` of the same points, or None. ``margins``: [S]
-    (or [n, S]) per-site hysteresis (m, NaN: the controller's), or None."""
+    (or [n, S]) per-site hysteresis (m, NaN: the controller's), or None. ``guard``: a pair
+    of [S, H] (or [n, S, H]) arrays, each heading's shore guard: the direction (rad, math
+    convention) and the distance from the reference point (m, inf: none) past which the
+    heading is given up; or None."""
     h = np.asarray(headings, dtype=np.float64)
     pts = np.asarray(points, dtype=np.float64)
     if grid is not None and (pts.shape[-2:] != grid.points.shape or (pts != grid.points).any()):
@@ -190,7 +201,15 @@ def make_lookup(points, headings, counts, dtype=jnp.float32, grid=None, margins=
         near=None if grid is None else jnp.asarray(grid.candidates, jnp.int32),
         near_grid=None if grid is None else as_f([grid.x0, grid.y0, 1.0 / grid.size]),
         margins=None if margins is None else as_f(margins),
+        guard=None if guard is None else as_f(_guard_table(*guard, valid)),
     )
+
+
+def _guard_table(direction, distance, valid) -> np.ndarray:
+    """[..., S, H, 3] east, north, distance (m; inf where none or past the counts)."""
+    a = np.nan_to_num(np.asarray(direction, np.float64))
+    c = np.where(valid, np.asarray(distance, np.float64), np.inf)
+    return np.stack([np.cos(a), np.sin(a), c], axis=-1)
 
 
 class ControllerParams(NamedTuple):
@@ -426,17 +445,39 @@ def turn_error(e, compass, upwind, known, cp: ControllerParams):
     return jnp.where(away, jnp.where(e >= 0.0, e - 2.0 * jnp.pi, e + 2.0 * jnp.pi), e)
 
 
-def skip_upwind(headings, count, first, upwind, known, cp: ControllerParams):
+def skip_upwind(headings, count, first, upwind, known, cp: ControllerParams, free=None):
     """The heading to take at a heading change (index into the site's ``headings``, rad):
     the first one from ``first`` on, in the list's (cyclic) order, that is more than
     ``irons_skip`` away from the estimate of the wind's direction ``upwind`` (rad) while
     the estimate is ``known`` (younger than ``irons_memory``); ``first`` when none is,
-    or with no estimate."""
+    or with no estimate. ``free`` ([H] bool, or None: all): the headings the boat may
+    hold where it is (`within_guard`); one of them is taken if there is one, the wind's
+    estimate giving way to the shore."""
     j = jnp.arange(headings.shape[-1])
     order = (first + j) % count
     near = jnp.abs(wrap_pi(headings[order] - upwind)) < cp.irons_skip
     ok = (j < count) & ~(near & known)
-    return jnp.where(ok.any(), order[jnp.argmax(ok)], first)
+    if free is None:
+        return jnp.where(ok.any(), order[jnp.argmax(ok)], first)
+    reachable = (j < count) & free[order]
+    both = ok & reachable
+    k = jnp.where(
+        both.any(),
+        jnp.argmax(both),
+        jnp.where(reachable.any(), jnp.argmax(reachable), jnp.where(ok.any(), jnp.argmax(ok), 0)),
+    )
+    return order[k]
+
+
+def within_guard(x, y, lookup: Lookup, at):
+    """[H] bool: the headings of site ``at`` that a boat at (x, y) (m) may hold, those
+    whose shore guard it has not passed (it lies at most the guard's distance from the
+    reference point in the guard's direction); None where the table has no guards."""
+    if lookup.guard is None:
+        return None
+    g = lookup.guard[at]
+    dx, dy = x - lookup.points[at, 0], y - lookup.points[at, 1]
+    return dx * g[:, 0] + dy * g[:, 1] <= g[:, 2]
 
 
 def integrate_error(integral, e, cp: ControllerParams, dt, active):
@@ -615,7 +656,14 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
-    switched = ((due & missed) | (stall_due & stalled)) & ~site_changed
+    # past the shore guard of the heading held (it would carry the boat onto land from
+    # here): the next heading within its guard, if there is one
+    free = within_guard(gx, gy, lookup, at)
+    beyond = False
+    if free is not None:
+        valid = jnp.arange(free.shape[-1]) < count
+        beyond = fix & ~free[cs.heading_idx] & (free & valid).any()
+    switched = ((due & missed) | (stall_due & stalled) | beyond) & ~site_changed
     # back in the site it has just left, the boat takes the heading it held there
     resumed = (cp.resume > 0.0) & (site == cs.left_site)
     # a new site that lists (near enough) a heading that works keeps it: a beat holds its
@@ -635,7 +683,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     restart = site_changed | switched
     heading_idx = jnp.where(
         restart,
-        skip_upwind(lookup.headings[at], count, heading_idx, upwind, known, cp),
+        skip_upwind(lookup.headings[at], count, heading_idx, upwind, known, cp, free),
         heading_idx,
     ).astype(jnp.int32)
     check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))

@@ -190,6 +190,18 @@ def _restart_search(c, gx, gy, keep_trim):
     _mark(c, gx, gy)
 
 
+def _within_guard(table, site, k, gx, gy):
+    """Whether heading k of ``site`` may be held at (gx, gy): the fix lies at most the
+    guard's distance from the reference point in its direction (``table["guards"]``: per
+    site None or [(direction rad, distance m), ...])."""
+    g = (table.get("guards") or [None] * len(table["points"]))[site]
+    if g is None:
+        return True
+    a, dist = g[k]
+    px, py = table["points"][site]
+    return (gx - px) * math.cos(a) + (gy - py) * math.sin(a) <= dist
+
+
 def controller_step(c, r, table, cp, dt):
     """One tick. ``table`` = {"points": [(x, y)...], "headings": [[...]...]} (ragged lists).
 
@@ -269,6 +281,13 @@ def controller_step(c, r, table, cp, dt):
                 along = dx * math.cos(target) + dy * math.sin(target)
                 slow = along < cp["check_slow"] * c["fast"] * cp["check_window"]
                 switched = switched or slow
+    if fix and not site_changed and not switched and site >= 0:
+        # past the shore guard of the heading held: the next one within its guard, if any
+        n = len(headings[site])
+        if not _within_guard(table, site, c["heading_idx"], gx, gy) and any(
+            _within_guard(table, site, k, gx, gy) for k in range(n)
+        ):
+            switched = True
     if site_changed:
         # back in the site it has just left: the heading it held there
         resumed = cp["resume"] > 0.0 and site == c["left_site"]
@@ -286,14 +305,21 @@ def controller_step(c, r, table, cp, dt):
     restart = site_changed or switched
     c["upwind_age"] = 0.0 if no_way else c["upwind_age"] + dt
     c["tack_age"] = 0.0 if failed_tack else c["tack_age"] + dt
-    if restart and c["upwind_age"] < cp["irons_memory"]:
-        # skip headings near the wind's estimate, in the list's order, unless all are
+    if restart:
+        # the first heading from here in the list's order that is within its shore guard
+        # and not near the wind's estimate; else within its guard; else not near the wind
         hs, first = headings[site], c["heading_idx"]
-        for j in range(len(hs)):
-            k = (first + j) % len(hs)
-            if abs(_wrap(hs[k] - c["upwind"])) >= cp["irons_skip"]:
-                c["heading_idx"] = k
-                break
+        order = [(first + j) % len(hs) for j in range(len(hs))]
+        known = c["upwind_age"] < cp["irons_memory"]
+        ok = [not (known and abs(_wrap(hs[k] - c["upwind"])) < cp["irons_skip"]) for k in order]
+        free = [_within_guard(table, site, k, gx, gy) for k in order]
+        c["heading_idx"] = next(
+            (k for k, o, f in zip(order, ok, free, strict=True) if o and f),
+            next(
+                (k for k, f in zip(order, free, strict=True) if f),
+                next((k for k, o in zip(order, ok, strict=True) if o), first),
+            ),
+        )
     if restart:
         c["check_t"] = -cp["check_grace"]
     elif due:

@@ -27,7 +27,13 @@ def random_lookup(rng, n_sites=6, max_headings=3) -> Lookup:
     own = rng.uniform(0.0, 300.0, n_sites)
     margins = np.where(rng.uniform(size=n_sites) < 0.5, np.nan, own)
     points = rng.uniform(-1000.0, 1000.0, (n_sites, 2))
-    lk = make_lookup(points, headings, counts, np.float64, margins=margins)
+    # half the headings with a shore guard, in reach of where the fixes are drawn
+    direction = rng.uniform(-math.pi, math.pi, (n_sites, max_headings))
+    distance = rng.uniform(-1500.0, 1500.0, (n_sites, max_headings))
+    distance = np.where(rng.uniform(size=distance.shape) < 0.5, np.inf, distance)
+    lk = make_lookup(
+        points, headings, counts, np.float64, margins=margins, guard=(direction, distance)
+    )
     return Lookup(*(None if a is None else np.asarray(a) for a in lk))
 
 
@@ -269,6 +275,7 @@ def _row(nt, i):
 
 def table(lookup: Lookup):
     """The lookup as the reference takes it: ragged Python lists, padding dropped."""
+    c = np.asarray(lookup.counts)
     return {
         "points": [tuple(map(float, p)) for p in np.asarray(lookup.points)],
         "headings": [
@@ -276,7 +283,22 @@ def table(lookup: Lookup):
             for row, c in zip(np.asarray(lookup.headings), np.asarray(lookup.counts), strict=True)
         ],
         "margins": None if lookup.margins is None else [float(v) for v in lookup.margins],
+        "guards": None if lookup.guard is None else [guards(lookup, i) for i in range(len(c))],
     }
+
+
+def guards(lookup: Lookup, i: int):
+    """Site i's shore guards as the reference takes them: [(direction rad, distance m)]."""
+    g = np.asarray(lookup.guard)[i, : int(np.asarray(lookup.counts)[i])]
+    return [(math.atan2(n, e), float(d)) for e, n, d in g]
+
+
+def guard_arrays(lookup: Lookup):
+    """The lookup's guards as `make_lookup` takes them: (direction rad, distance m)."""
+    if lookup.guard is None:
+        return None
+    g = np.asarray(lookup.guard)
+    return np.arctan2(g[..., 1], g[..., 0]), g[..., 2]
 
 
 def sample(state, noise, params, dt, lookup, i):

@@ -70,6 +70,8 @@ SETTINGS = {
     ),
     # sites with a hysteresis of their own, the others the controller's (none at all)
     "own margins": dict(site_margin=0.0),
+    # every heading with its shore guard (`verify.design.guard`), an estimate of the wind
+    "shore guards": dict(irons_memory=600.0),
 }
 
 
@@ -83,6 +85,15 @@ def brest(request):
     if request.param == "own margins":
         own = [None if i % 2 else 30.0 + 60.0 * i for i in range(len(m.sites))]
         sites = tuple(dataclasses.replace(s, margin_m=v) for s, v in zip(m.sites, own, strict=True))
+        m = dataclasses.replace(m, sites=sites)
+    if request.param == "shore guards":
+        from verify.design.guard import mission_guards
+
+        dd, cc = mission_guards(cm)
+        sites = tuple(
+            dataclasses.replace(s, guard_deg=tuple(d), guard_m=tuple(c))
+            for s, d, c in zip(m.sites, dd, cc, strict=True)
+        )
         m = dataclasses.replace(m, sites=sites)
     return dataclasses.replace(cm, mission=m)
 
@@ -159,9 +170,14 @@ def _traces(brest, rng):
     )
 
 
-def _jax_run(brest, gx, gy, gok, compass, cok):
+def _jax_run(brest, gx, gy, gok, compass, cok, guards=True):
     lookup = make_lookup(
-        brest.points, brest.headings, brest.counts, jnp.float32, margins=brest.margins
+        brest.points,
+        brest.headings,
+        brest.counts,
+        jnp.float32,
+        margins=brest.margins,
+        guard=brest.guards if guards else None,
     )
     cp = cast_floats(brest.mission.controller, jnp.float32)
     dt = jnp.float32(DT)
@@ -227,3 +243,7 @@ def test_c_controller_equals_jax_controller(library, brest):
     assert stats["site changes"] > N_TRACES // 2 and stats["heading switches"] > N_TRACES // 2
     assert stats["gps outages"] > 0.01 * N_TRACES * N_TICKS
     assert (~cok).sum() > 0.01 * N_TRACES * N_TICKS
+    if brest.guards is not None:
+        # the guards changed the headings the traces' boats were given
+        without = _jax_run(brest, gx, gy, gok, compass, cok, guards=False)
+        assert (without[1] != want[1]).mean() > 0.01

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from randomized import random_batch, random_lookup, sample, table
+from randomized import guard_arrays, random_batch, random_lookup, sample, table
 
 from model import reference
 from model.angles import wrap_pi
@@ -26,7 +26,14 @@ FLOAT_TOL = {np.float64: 1e-9, np.float32: 1e-4}
 
 
 def _jax_lookup(lookup, dtype):
-    return make_lookup(lookup.points, lookup.headings, lookup.counts, dtype, margins=lookup.margins)
+    return make_lookup(
+        lookup.points,
+        lookup.headings,
+        lookup.counts,
+        dtype,
+        margins=lookup.margins,
+        guard=guard_arrays(lookup),
+    )
 
 
 def _flatten_jax(new, info, i):
@@ -99,6 +106,10 @@ def test_step_matches_reference_on_random_inputs(dtype):
                 worst[name] = max(worst.get(name, 0.0), err)
         seen.add((rs["ctrl"]["phase"], rnew["ctrl"]["phase"]))
         seen.update(k for k in ("site_changed", "heading_switched") if rinfo["control"][k])
+        site, held, rd = rs["ctrl"]["site"], rs["ctrl"]["heading_idx"], rinfo["readings"]
+        if rd["gps_ok"] and site >= 0 and rinfo["control"]["site"] == site:
+            if not reference._within_guard(rp["table"], site, held, rd["gps_x"], rd["gps_y"]):
+                seen.add("beyond its guard")
     assert not mismatches, f"{len(mismatches)} discrete mismatches, first: {mismatches[:5]}"
     bad = {k: v for k, v in worst.items() if v > FLOAT_TOL[dtype]}
     assert not bad, f"fields over {FLOAT_TOL[dtype]}: {bad}"
@@ -106,7 +117,7 @@ def test_step_matches_reference_on_random_inputs(dtype):
     # search (WAIT->SWEEP, SWEEP->TRY, TRY->REF, REF->TRY, restarts) and both events.
     for expected in [(0, 1), (1, 1), (1, 2), (2, 2), (2, 3), (3, 2), (1, 0), (2, 0), (3, 0)]:
         assert expected in seen, f"transition {expected} never taken"
-    assert {"site_changed", "heading_switched"} <= seen
+    assert {"site_changed", "heading_switched", "beyond its guard"} <= seen
 
 
 def _trajectory_setup(dtype):

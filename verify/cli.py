@@ -158,6 +158,38 @@ def mission_margins(mission_file: Path, out: Path, cap: float):
     return 0
 
 
+@mission.command("guards")
+@MISSION_ARG
+@_out_file("Mission file to write: MISSION with each site's guard_deg and guard_m set.")
+@click.option(
+    "--buffer-m",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=60.0,
+    show_default=True,
+    help="How far ahead of the boat the land must be for a heading to be given up (m).",
+)
+def mission_guards(mission_file: Path, out: Path, buffer_m: float):
+    """Give every heading that can reach land its shore guard: a half-plane past which
+    the boat gives the heading up for the next one of its list (the fix more than
+    guard_m metres from the reference point toward guard_deg). It holds every raster
+    node from which the heading, sailed within 12 degrees, comes near land or the area's
+    edge within --buffer-m while the boat holds the site, and as few others as a
+    direction allows. Writes a copy of MISSION with guard_deg and guard_m set."""
+    import numpy as np
+
+    from verify.design.guard import guard_keys
+    from verify.design.mission_file import write_with_site_keys
+
+    cm = _compiled(mission_file)
+    keys = guard_keys(cm, buffer_m)
+    write_with_site_keys(cm.mission, keys, out)
+    guarded = sum(int(np.isfinite(c).sum()) for c in keys["guard_m"] if c is not None)
+    total = sum(len(s.headings_deg) for s in cm.mission.sites)
+    sites = sum(c is not None for c in keys["guard_m"])
+    click.echo(f"wrote {out}: {guarded} of {total} headings guarded, in {sites} sites")
+    return 0
+
+
 @mission.command("show")
 @MISSION_ARG
 @_out_file("Picture to write (.png, .svg or .pdf).")

@@ -190,6 +190,14 @@ static int32_t site_with_margin(float x, float y, int32_t current)
     return sqrtf(best_d2) + sv_margins[current] < sqrtf(site_d2(current, x, y)) ? best : current;
 }
 
+/* whether heading k of site i may be held at (x, y): the fix lies at most the shore
+ * guard's distance from the reference point in the guard's direction (sv_guard) */
+static int within_guard(int32_t i, int32_t k, float x, float y)
+{
+    const float dx = x - sv_points[i][0], dy = y - sv_points[i][1];
+    return dx * sv_guard[i][k][0] + dy * sv_guard[i][k][1] <= sv_guard[i][k][2];
+}
+
 void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
 {
     const sv_state c = *s; /* the state at the start of the tick */
@@ -235,7 +243,13 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         && fabsf(wrap_pi(in->compass - s->upwind)) > SV_IRONS_CLEAR;
     s->bearing_away = (no_way || c.bearing_away) && s->upwind_age < SV_STALL_WINDOW && !clear
         && SV_IRONS_MEMORY > 0.0f;
-    const int switched = ((due && missed) || (stall_due && stalled)) && !site_changed;
+    /* past the shore guard of the heading held: the next one within its guard, if any */
+    int any_free = 0;
+    for (int32_t k = 0; k < sv_counts[at]; ++k) {
+        any_free = any_free || within_guard(at, k, gx, gy);
+    }
+    const int beyond = fix && !within_guard(at, c.heading_idx, gx, gy) && any_free;
+    const int switched = ((due && missed) || (stall_due && stalled) || beyond) && !site_changed;
     int32_t heading_idx = c.heading_idx;
     if (site_changed) {
         /* back in the site it has just left: the heading it held there */
@@ -261,15 +275,21 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         heading_idx = (c.heading_idx + 1) % sv_counts[at];
     }
     const int restart = site_changed || switched;
-    if (restart && s->upwind_age < SV_IRONS_MEMORY) {
-        /* skip headings near the wind's estimate, in the list's order, unless all are */
+    if (restart) {
+        /* the first heading from here in the list's order that is within its shore guard
+         * and not near the wind's estimate; else within its guard; else not near it */
+        const int known = s->upwind_age < SV_IRONS_MEMORY;
+        int32_t both = -1, free_k = -1, ok_k = -1;
         for (int32_t j = 0; j < sv_counts[at]; ++j) {
             const int32_t k = (heading_idx + j) % sv_counts[at];
-            if (fabsf(wrap_pi(sv_headings[at][k] - s->upwind)) >= SV_IRONS_SKIP) {
-                heading_idx = k;
-                break;
-            }
+            const float off_wind = fabsf(wrap_pi(sv_headings[at][k] - s->upwind));
+            const int ok = !(known && off_wind < SV_IRONS_SKIP);
+            const int fr = within_guard(at, k, gx, gy);
+            both = (both < 0 && ok && fr) ? k : both;
+            free_k = (free_k < 0 && fr) ? k : free_k;
+            ok_k = (ok_k < 0 && ok) ? k : ok_k;
         }
+        heading_idx = both >= 0 ? both : free_k >= 0 ? free_k : ok_k >= 0 ? ok_k : heading_idx;
     }
     if (restart) {
         check_t = -SV_CHECK_GRACE;
@@ -422,8 +442,14 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
 
     from model.controller import make_lookup
 
-    lk = make_lookup(cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins)
+    lk = make_lookup(
+        cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins, guard=cm.guards
+    )
     margins = cm.leaving_margins(cp)
+    # no guards: every distance inf, so that every heading is always within its guard
+    guard = np.asarray(lk.guard) if lk.guard is not None else np.zeros((*np.shape(lk.headings), 3))
+    if lk.guard is None:
+        guard[..., 2] = np.inf
     pts, hd, ea, no = (np.asarray(a) for a in (lk.points, lk.headings, lk.east, lk.north))
     counts = np.asarray(lk.counts)
     # cos(check_tol) exactly as the JAX controller computes it in float32
@@ -476,6 +502,14 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         "static const int32_t sv_counts[SV_N_SITES] = {" + ", ".join(map(str, counts)) + "};",
         "/* hysteresis of leaving each site (m): another site must be this much nearer */",
         "static const float sv_margins[SV_N_SITES] = {" + ", ".join(map(_f, margins)) + "};",
+        "/* each heading's shore guard: the unit vector (east, north) and the distance (m)",
+        " * from the reference point past which the heading is given up */",
+        "static const float sv_guard[SV_N_SITES][SV_MAX_HEADINGS][3] = {\n"
+        + ",\n".join(
+            "    {" + ", ".join("{" + ", ".join(map(_f, g)) + "}" for g in site) + "}"
+            for site in guard
+        )
+        + "\n};",
         "",
         "#endif",
         "",

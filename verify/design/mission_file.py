@@ -91,7 +91,11 @@ def _toml_value(v) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else "nan"
+        return (
+            repr(v)
+            if math.isfinite(v)
+            else ("nan" if math.isnan(v) else "inf" if v > 0 else "-inf")
+        )
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list | tuple):
@@ -183,21 +187,31 @@ def write_with_margins(mission, margins, out: Path) -> None:
     to ``margins`` (m, in the sites' order), everything else as written (comments too);
     a land file is copied beside ``out`` (and named by its bare name) when ``out`` is in
     another folder."""
+    write_with_site_keys(mission, {"margin_m": [float(m) for m in margins]}, out)
+
+
+def write_with_site_keys(mission, values: dict, out: Path) -> None:
+    """Write ``mission``'s file to ``out`` (atomically) with each site's keys set to its
+    entries of ``values`` ({key: [value per site, in the sites' order; None: the key left
+    out]}), on the lines after its headings; everything else as written (comments too), a
+    land file copied beside ``out`` when ``out`` is in another folder."""
     import re
 
     from verify.atomic import atomic_path
 
     text = mission.path.read_text()
     head, *blocks = text.split("[[sites]]")
-    if len(blocks) != len(margins):
-        raise ValueError("one margin per [[sites]] table")
+    if any(len(blocks) != len(v) for v in values.values()):
+        raise ValueError(f"one value of each of {', '.join(values)} per [[sites]] table")
     heads = re.compile(r"(headings_deg\s*=\s*\[[^\]]*\][^\n]*\n?)")
-    own = re.compile(r"^[ \t]*margin_m\s*=.*\n?", re.MULTILINE)
     done = []
-    for block, m in zip(blocks, margins, strict=True):
-        block = own.sub("", block)
-        line = f"margin_m = {float(m):g}\n"
-        block = heads.sub(lambda h, line=line: f"{h.group(1).rstrip()}\n{line}", block, 1)
+    for i, block in enumerate(blocks):
+        lines = ""
+        for key, v in values.items():
+            block = re.sub(rf"(?m)^[ \t]*{key}\s*=.*\n?", "", block)
+            lines += "" if v[i] is None else f"{key} = {_toml_value(v[i])}\n"
+        if lines:
+            block = heads.sub(lambda h, t=lines: f"{h.group(1).rstrip()}\n{t}", block, 1)
         done.append(block)
     new = "[[sites]]".join([head, *done])
     out = Path(out)

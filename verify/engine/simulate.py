@@ -125,7 +125,9 @@ def make_context(cm, dt: float, horizon_steps: int, dtype=jnp.float32) -> Contex
     if m.kind == "line_following":
         table = Route(as_f(cm.waypoints), as_f(cm.points))
     else:
-        table = make_lookup(cm.points, cm.headings, cm.counts, dtype, cm.site_grid, cm.margins)
+        table = make_lookup(
+            cm.points, cm.headings, cm.counts, dtype, cm.site_grid, cm.margins, cm.guards
+        )
     return Context(
         lookup=table,
         checks=Checks(

@@ -101,6 +101,11 @@ class Site:
     headings_deg: tuple[float, ...]  # compass bearings, in order
     given: tuple[float, float]  # as written in the file (x, y or lon, lat)
     margin_m: float | None = None  # its own site hysteresis (m); None: the controller's
+    # each heading's shore guard (one per heading; None: none): heading k is given up
+    # where the boat lies more than guard_m[k] metres (inf: never) from the reference
+    # point in the direction guard_deg[k] (compass deg), toward the shore it would reach
+    guard_deg: tuple[float, ...] | None = None
+    guard_m: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,20 @@ class CompiledMission:
         if all(v is None for v in own):
             return None
         return np.array([np.nan if v is None else v for v in own], dtype=np.float64)
+
+    @property
+    def guards(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Each heading's shore guard as two [S, H] arrays: its direction (rad, math
+        convention) and its distance from the reference point (m; inf past the counts and
+        where a site has none); None if no site has one."""
+        if all(s.guard_m is None for s in self.mission.sites):
+            return None
+        direction, distance = np.zeros(self.headings.shape), np.full(self.headings.shape, np.inf)
+        for i, s in enumerate(self.mission.sites):
+            if s.guard_m is not None:
+                direction[i, : len(s.guard_deg)] = bearing_to_math(np.asarray(s.guard_deg))
+                distance[i, : len(s.guard_m)] = s.guard_m
+        return direction, distance
 
     def leaving_margins(self, cp=None) -> np.ndarray:
         """[S] the hysteresis of leaving each site (m): its own margin, else the
@@ -313,11 +332,26 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         if len(headings) < 2:
             raise t.error("headings_deg", f"needs at least 2 headings, got {len(headings)}")
         own_margin = t.number("margin_m", min=0.0)
+        guard_deg = t.numbers("guard_deg", length=len(headings))  # one per heading
+        guard_m = t.numbers("guard_m", length=len(headings), inf=True)
+        if (guard_deg is None) != (guard_m is None):
+            key = "guard_m" if guard_m is None else "guard_deg"
+            raise t.error(key, "needed with " + ("guard_deg" if guard_m is None else "guard_m"))
         t.done()
         for other in sites:
             if math.dist(other.point, p) <= DUPLICATE_TOL_M:
                 raise t.error("point", f"same reference point as site {other.name!r}")
-        sites.append(Site(name_i, p, tuple(headings), tuple(given), own_margin))
+        sites.append(
+            Site(
+                name_i,
+                p,
+                tuple(headings),
+                tuple(given),
+                own_margin,
+                guard_deg and tuple(guard_deg),
+                guard_m and tuple(guard_m),
+            )
+        )
 
     boat_t = doc.table("boat")
     boat = BoatParams(

@@ -127,14 +127,14 @@ class Table:
             raise self.error(key, f"must be one of {', '.join(map(repr, choices))}{hint}")
         return value
 
-    def numbers(self, key, default=None, required=False, length=None, min_length=None):
-        """An array of finite numbers."""
+    def numbers(self, key, default=None, required=False, length=None, min_length=None, inf=False):
+        """An array of finite numbers (with ``inf``, +inf allowed too)."""
         value, present = self._get(key, default, required)
         if not present:
             return value
-        return self._finite_list(key, value, length, min_length)
+        return self._finite_list(key, value, length, min_length, inf)
 
-    def _finite_list(self, key, value, length=None, min_length=None):
+    def _finite_list(self, key, value, length=None, min_length=None, inf=False):
         if not isinstance(value, list):
             raise self.error(key, f"expected an array of numbers, got {_kind(value)}")
         if length is not None and len(value) != length:
@@ -144,8 +144,9 @@ class Table:
         for i, v in enumerate(value):
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise self.error(f"{key}[{i}]", f"expected a number, got {_kind(v)}")
-            if not math.isfinite(v):
-                raise self.error(f"{key}[{i}]", f"must be a finite number, got {v}")
+            if not (math.isfinite(v) or (inf and v == math.inf)):
+                what = "a finite number or inf" if inf else "a finite number"
+                raise self.error(f"{key}[{i}]", f"must be {what}, got {v}")
         return [float(v) for v in value]
 
     def point(self, key, required=False):
