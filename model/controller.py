@@ -244,6 +244,7 @@ class ControllerParams(NamedTuple):
     resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
     keep_heading: float = 0.0  # a new site listing a working heading this near keeps it (rad)
     irons_tack: float = 0.0  # 1: after a stall, tack first, gybe only after a failed tack; 0: off
+    dead_reckon: float = 0.0  # 1: without a fix, carry the position on by compass and speed; 0: off
 
 
 # The paper's literal controller (`[controller] preset = "paper"`): no hysteresis, no
@@ -260,6 +261,7 @@ PAPER = dict(
     resume=0.0,
     keep_heading=0.0,
     irons_tack=0.0,
+    dead_reckon=0.0,
 )
 
 
@@ -299,6 +301,8 @@ class ControllerState(NamedTuple):
     fast: jnp.ndarray  # the best trial speed of recent trials, any heading (m/s), fading
     left_site: jnp.ndarray  # int32, the site left at the last site change (NO_SITE: none)
     left_idx: jnp.ndarray  # int32, the heading index held there when it was left
+    dr_x: jnp.ndarray  # the position: the last fix, carried on by dead reckoning (m)
+    dr_y: jnp.ndarray
 
 
 class Commands(NamedTuple):
@@ -357,6 +361,8 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         fast=zero,
         left_site=izero + NO_SITE,
         left_idx=izero,
+        dr_x=zero,
+        dr_y=zero,
     )
 
 
@@ -451,22 +457,22 @@ def skip_upwind(headings, count, first, upwind, known, cp: ControllerParams, fre
     ``irons_skip`` away from the estimate of the wind's direction ``upwind`` (rad) while
     the estimate is ``known`` (younger than ``irons_memory``); ``first`` when none is,
     or with no estimate. ``free`` ([H] bool, or None: all): the headings the boat may
-    hold where it is (`within_guard`); one of them is taken if there is one, the wind's
-    estimate giving way to the shore."""
-    j = jnp.arange(headings.shape[-1])
-    order = (first + j) % count
-    near = jnp.abs(wrap_pi(headings[order] - upwind)) < cp.irons_skip
-    ok = (j < count) & ~(near & known)
+    hold where it is (`within_guard`); among those away from the wind, one of them is
+    taken if there is one (a heading into the wind would leave the boat in irons by the
+    shore: the wind's estimate comes first)."""
+    order = (first + jnp.arange(headings.shape[-1])) % count
+    ok = away_from_wind(headings, count, upwind, known, cp)[order]
     if free is None:
         return jnp.where(ok.any(), order[jnp.argmax(ok)], first)
-    reachable = (j < count) & free[order]
-    both = ok & reachable
-    k = jnp.where(
-        both.any(),
-        jnp.argmax(both),
-        jnp.where(reachable.any(), jnp.argmax(reachable), jnp.where(ok.any(), jnp.argmax(ok), 0)),
-    )
+    both = ok & free[order]
+    k = jnp.where(both.any(), jnp.argmax(both), jnp.where(ok.any(), jnp.argmax(ok), 0))
     return order[k]
+
+
+def away_from_wind(headings, count, upwind, known, cp: ControllerParams):
+    """[H] bool: the site's headings (rad) that `skip_upwind` would not skip for the wind."""
+    near = jnp.abs(wrap_pi(headings - upwind)) < cp.irons_skip
+    return (jnp.arange(headings.shape[-1]) < count) & ~(near & known)
 
 
 def within_guard(x, y, lookup: Lookup, at):
@@ -605,10 +611,20 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     """
     fix = r.gps_ok
     gx, gy = r.gps_x, r.gps_y
+    # Where the boat is: the fix, or (dead_reckon, after a first fix) the last one carried
+    # on along the compass at the speed the sail search last measured on this heading (else
+    # the best recent one). Site and shore guards go on with it through a GPS outage; the
+    # course check, the stall check and the sail search wait for fixes.
+    reckoning = (cp.dead_reckon > 0.0) & ~fix & (cs.site >= 0)
+    measured = jnp.isfinite(cs.best_speed) & (cs.best_speed > 0.0)
+    run = jnp.where(r.compass_ok, jnp.where(measured, cs.best_speed, cs.fast) * dt, 0.0)
+    px = jnp.where(reckoning, cs.dr_x + run * jnp.cos(r.compass), gx).astype(cs.dr_x.dtype)
+    py = jnp.where(reckoning, cs.dr_y + run * jnp.sin(r.compass), gy).astype(cs.dr_y.dtype)
+    located = fix | reckoning
 
     # 1-2. Site lookup, with hysteresis.
     margin = leaving_margin(lookup, cs.site, cp)
-    site = jnp.where(fix, site_with_margin(gx, gy, lookup, cs.site, margin), cs.site)
+    site = jnp.where(located, site_with_margin(px, py, lookup, cs.site, margin), cs.site)
     site_changed = site != cs.site
     at = jnp.maximum(site, 0)
     count = lookup.counts[at]
@@ -657,12 +673,12 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)
     # past the shore guard of the heading held (it would carry the boat onto land from
-    # here): the next heading within its guard, if there is one
-    free = within_guard(gx, gy, lookup, at)
+    # here): the next heading within its guard, if there is one away from the wind
+    free = within_guard(px, py, lookup, at)
     beyond = False
     if free is not None:
-        valid = jnp.arange(free.shape[-1]) < count
-        beyond = fix & ~free[cs.heading_idx] & (free & valid).any()
+        calm = free & away_from_wind(lookup.headings[at], count, upwind, known, cp)
+        beyond = located & ~free[cs.heading_idx] & calm.any()
     switched = ((due & missed) | (stall_due & stalled) | beyond) & ~site_changed
     # back in the site it has just left, the boat takes the heading it held there
     resumed = (cp.resume > 0.0) & (site == cs.left_site)
@@ -689,12 +705,12 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     check_t = jnp.where(restart, -cp.check_grace, jnp.where(due, 0.0, check_t))
     # With no grace period the checkpoint is the fix at the heading change itself.
     move_check = restart | grace_over | due
-    check_x = jnp.where(move_check, gx, cs.check_x)
-    check_y = jnp.where(move_check, gy, cs.check_y)
+    check_x = jnp.where(move_check, px, cs.check_x)
+    check_y = jnp.where(move_check, py, cs.check_y)
     move_stall = restart | window_due
     stall_t = jnp.where(move_stall, 0.0, stall_t)
-    stall_x = jnp.where(move_stall, gx, cs.stall_x)
-    stall_y = jnp.where(move_stall, gy, cs.stall_y)
+    stall_x = jnp.where(move_stall, px, cs.stall_x)
+    stall_y = jnp.where(move_stall, py, cs.stall_y)
     stall_heading = jnp.where(move_stall & r.compass_ok, r.compass, cs.stall_heading)
 
     # 4. Sail search toward the (possibly new) target.
@@ -705,7 +721,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     north = lookup.north[at, heading_idx]
     keep = (cs.site >= 0) & (jnp.abs(wrap_pi(target - old_target)) < cp.sail_keep)
     search = _sail_search(
-        cs, fix, gx, gy, east, north, r.compass_ok, on_course, restart, keep, cp, dt
+        cs, fix, px, py, east, north, r.compass_ok, on_course, restart, keep, cp, dt
     )
 
     # 5. Rudder: PI on the heading error (the long way round, away from irons); the
@@ -734,6 +750,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         bearing_away=bearing_away,
         left_site=left_site,
         left_idx=left_idx,
+        dr_x=px,
+        dr_y=py,
         **search,
     )
     out = ControllerOutput(

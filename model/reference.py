@@ -135,6 +135,8 @@ def controller_init(cp):
         "fast": 0.0,
         "left_site": -1,
         "left_idx": 0,
+        "dr_x": 0.0,
+        "dr_y": 0.0,
     }
 
 
@@ -212,12 +214,25 @@ def controller_step(c, r, table, cp, dt):
     fix = r["gps_ok"]
     gx, gy = r["gps_x"], r["gps_y"]
     points, headings = table["points"], table["headings"]
+    # Without a fix (dead_reckon, after a first fix): the position carried on from the
+    # last one along the compass, at the speed last measured on this heading (else the
+    # best recent one); the site and the shore guards use it, the checks and the sail
+    # search wait for fixes.
+    reckoning = cp["dead_reckon"] > 0.0 and not fix and c["site"] >= 0
+    if reckoning:
+        best = c["best_speed"]
+        speed = best if math.isfinite(best) and best > 0.0 else c["fast"]
+        run = speed * dt if r["compass_ok"] else 0.0
+        gx = c["dr_x"] + run * math.cos(r["compass"])
+        gy = c["dr_y"] + run * math.sin(r["compass"])
+    located = fix or reckoning
+    c["dr_x"], c["dr_y"] = gx, gy
 
     # Site: nearest reference point (first one on ties), kept unless the nearest is more
     # than the current site's margin (its own, or site_margin) nearer than the current one.
     old_site = c["site"]
     site = old_site
-    if fix:
+    if located:
         best, nearest = math.inf, -1
         for i, (px, py) in enumerate(points):
             d2 = (px - gx) ** 2 + (py - gy) ** 2
@@ -281,11 +296,15 @@ def controller_step(c, r, table, cp, dt):
                 along = dx * math.cos(target) + dy * math.sin(target)
                 slow = along < cp["check_slow"] * c["fast"] * cp["check_window"]
                 switched = switched or slow
-    if fix and not site_changed and not switched and site >= 0:
-        # past the shore guard of the heading held: the next one within its guard, if any
-        n = len(headings[site])
+    if located and not site_changed and not switched and site >= 0:
+        # past the shore guard of the heading held: the next one within its guard, if
+        # one is, away from the wind's estimate
+        known = (0.0 if no_way else c["upwind_age"] + dt) < cp["irons_memory"]
+        upwind = c["upwind"]  # this tick's estimate (set above)
         if not _within_guard(table, site, c["heading_idx"], gx, gy) and any(
-            _within_guard(table, site, k, gx, gy) for k in range(n)
+            _within_guard(table, site, k, gx, gy)
+            and not (known and abs(_wrap(h - upwind)) < cp["irons_skip"])
+            for k, h in enumerate(headings[site])
         ):
             switched = True
     if site_changed:
@@ -306,8 +325,8 @@ def controller_step(c, r, table, cp, dt):
     c["upwind_age"] = 0.0 if no_way else c["upwind_age"] + dt
     c["tack_age"] = 0.0 if failed_tack else c["tack_age"] + dt
     if restart:
-        # the first heading from here in the list's order that is within its shore guard
-        # and not near the wind's estimate; else within its guard; else not near the wind
+        # the first heading from here in the list's order that is away from the wind's
+        # estimate and within its shore guard; else away from the wind; else this one
         hs, first = headings[site], c["heading_idx"]
         order = [(first + j) % len(hs) for j in range(len(hs))]
         known = c["upwind_age"] < cp["irons_memory"]
@@ -315,10 +334,7 @@ def controller_step(c, r, table, cp, dt):
         free = [_within_guard(table, site, k, gx, gy) for k in order]
         c["heading_idx"] = next(
             (k for k, o, f in zip(order, ok, free, strict=True) if o and f),
-            next(
-                (k for k, f in zip(order, free, strict=True) if f),
-                next((k for k, o in zip(order, ok, strict=True) if o), first),
-            ),
+            next((k for k, o in zip(order, ok, strict=True) if o), first),
         )
     if restart:
         c["check_t"] = -cp["check_grace"]

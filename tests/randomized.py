@@ -191,6 +191,8 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         fast=f(np.zeros(n)),  # these three drawn below
         left_site=np.zeros(n, np.int32),
         left_idx=np.zeros(n, np.int32),
+        dr_x=f(np.zeros(n)),  # these two drawn below
+        dr_y=f(np.zeros(n)),
     )
     state = SimState(
         boat=boat,
@@ -255,6 +257,9 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         keep_heading=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 1.0))),
         irons_tack=f(rng.choice([0.0, 1.0], n)),
     )
+    # drawn last, likewise: dead reckoning from a position near the boat's
+    cp = cp._replace(dead_reckon=f(rng.choice([0.0, 1.0], n)))
+    ctrl = ctrl._replace(dr_x=f(x + rng.normal(0, 30, n)), dr_y=f(y + rng.normal(0, 30, n)))
     state = state._replace(ctrl=ctrl)
     params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)
     return state, noise, params, f(dt)

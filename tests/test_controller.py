@@ -311,3 +311,26 @@ def test_a_boat_on_course_keeps_its_heading_in_a_new_site_that_lists_it():
     assert first_in_site_1(CP, math.pi / 2) == 0
     assert first_in_site_1(keep, 0.0) == 0  # off course: not a heading that works
     assert first_in_site_1(keep._replace(keep_heading=F(math.radians(5.0))), math.pi / 2) == 0
+
+
+def _east_through_an_outage(dead_reckon):
+    """A boat sailing east at 2 m/s from site 0 toward site 1 (cell edge at x = 500 m),
+    its GPS out (reading far away) from t = 100 to 400 s: the tick of its first site change
+    and the position the controller held for itself then."""
+    cp = CP._replace(dead_reckon=F(dead_reckon))
+    rs = [
+        reading(1500.0, 900.0, gps_ok=False) if 100 <= k < 400 else reading(2.0 * k, 0.0)
+        for k in range(450)
+    ]
+    states, outs = drive(rs, cp)
+    k = ticks_where(outs, "site_changed")[1]  # the first is the first fix
+    return k, float(states[k].dr_x), float(states[k].dr_y)
+
+
+def test_dead_reckoning_carries_the_site_through_a_gps_outage():
+    # site 1 is the margin (15 m) nearer than site 0 past x = 507.5 m, at t = 254 s, in the
+    # outage: the position carried on at the sail search's measured 2 m/s along the compass
+    k, x, y = _east_through_an_outage(1.0)
+    assert k == 254 and x == pytest.approx(508.0) and abs(y) < 1e-6
+    # without it the site changes only with the first fix after the outage
+    assert _east_through_an_outage(0.0)[0] == 400

@@ -70,8 +70,9 @@ SETTINGS = {
     ),
     # sites with a hysteresis of their own, the others the controller's (none at all)
     "own margins": dict(site_margin=0.0),
-    # every heading with its shore guard (`verify.design.guard`), an estimate of the wind
-    "shore guards": dict(irons_memory=600.0),
+    # every heading with its shore guard (`verify.design.guard`), an estimate of the wind,
+    # the position carried on through GPS outages
+    "shore guards, dead reckoning": dict(irons_memory=600.0, dead_reckon=1.0),
 }
 
 
@@ -86,7 +87,7 @@ def brest(request):
         own = [None if i % 2 else 30.0 + 60.0 * i for i in range(len(m.sites))]
         sites = tuple(dataclasses.replace(s, margin_m=v) for s, v in zip(m.sites, own, strict=True))
         m = dataclasses.replace(m, sites=sites)
-    if request.param == "shore guards":
+    if request.param == "shore guards, dead reckoning":
         from verify.design.guard import mission_guards
 
         dd, cc = mission_guards(cm)

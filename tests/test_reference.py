@@ -107,6 +107,8 @@ def test_step_matches_reference_on_random_inputs(dtype):
         seen.add((rs["ctrl"]["phase"], rnew["ctrl"]["phase"]))
         seen.update(k for k in ("site_changed", "heading_switched") if rinfo["control"][k])
         site, held, rd = rs["ctrl"]["site"], rs["ctrl"]["heading_idx"], rinfo["readings"]
+        if not rd["gps_ok"] and rinfo["control"]["site_changed"]:
+            seen.add("site change by dead reckoning")
         if rd["gps_ok"] and site >= 0 and rinfo["control"]["site"] == site:
             if not reference._within_guard(rp["table"], site, held, rd["gps_x"], rd["gps_y"]):
                 seen.add("beyond its guard")
@@ -118,6 +120,7 @@ def test_step_matches_reference_on_random_inputs(dtype):
     for expected in [(0, 1), (1, 1), (1, 2), (2, 2), (2, 3), (3, 2), (1, 0), (2, 0), (3, 0)]:
         assert expected in seen, f"transition {expected} never taken"
     assert {"site_changed", "heading_switched", "beyond its guard"} <= seen
+    assert "site change by dead reckoning" in seen
 
 
 def _trajectory_setup(dtype):

@@ -62,6 +62,7 @@ typedef struct {
     int32_t bearing_away;     /* nonzero: the sheet is at SV_IRONS_SHEET to bear away */
     float fast;               /* best recent trial speed, any heading (m/s), fading */
     int32_t left_site, left_idx; /* the site left last, and the heading held there */
+    float dr_x, dr_y; /* the position: the last fix, carried on by dead reckoning (m) */
 } sv_state;
 
 enum { SV_WAIT = 0, SV_SWEEP = 1, SV_TRY = 2, SV_REF = 3, SV_NO_SITE = -1 };
@@ -163,6 +164,8 @@ void sv_init(sv_state *s)
     s->fast = 0.0f;
     s->left_site = SV_NO_SITE;
     s->left_idx = 0;
+    s->dr_x = 0.0f;
+    s->dr_y = 0.0f;
 }
 
 static float site_d2(int32_t i, float x, float y)
@@ -198,14 +201,33 @@ static int within_guard(int32_t i, int32_t k, float x, float y)
     return dx * sv_guard[i][k][0] + dy * sv_guard[i][k][1] <= sv_guard[i][k][2];
 }
 
+/* whether heading k of site i is away from the wind's estimate (while it is known) */
+static int away_from_wind(int32_t i, int32_t k, float upwind, int known)
+{
+    return !(known && fabsf(wrap_pi(sv_headings[i][k] - upwind)) < SV_IRONS_SKIP);
+}
+
 void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
 {
     const sv_state c = *s; /* the state at the start of the tick */
     const int fix = in->gps_ok != 0;
-    const float gx = in->gps_x, gy = in->gps_y;
+    /* where the boat is: the fix, or (dead reckoning, after a first fix) the last one
+     * carried on along the compass at the speed last measured on this heading (else the
+     * best recent one); the checks and the sail search wait for fixes */
+    const int reckoning = SV_DEAD_RECKON > 0.0f && !fix && c.site >= 0;
+    float gx = in->gps_x, gy = in->gps_y;
+    if (reckoning) {
+        const int measured = c.best_speed > 0.0f && c.best_speed < INFINITY;
+        const float run = in->compass_ok ? (measured ? c.best_speed : c.fast) * dt : 0.0f;
+        gx = c.dr_x + run * cosf(in->compass);
+        gy = c.dr_y + run * sinf(in->compass);
+    }
+    const int located = fix || reckoning;
+    s->dr_x = gx;
+    s->dr_y = gy;
 
-    /* 1-2. Site: the nearest reference point to the fix. */
-    const int32_t site = fix ? site_with_margin(gx, gy, c.site) : c.site;
+    /* 1-2. Site: the nearest reference point to the position. */
+    const int32_t site = located ? site_with_margin(gx, gy, c.site) : c.site;
     const int site_changed = site != c.site;
     const int32_t at = site > 0 ? site : 0;
 
@@ -243,12 +265,15 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
         && fabsf(wrap_pi(in->compass - s->upwind)) > SV_IRONS_CLEAR;
     s->bearing_away = (no_way || c.bearing_away) && s->upwind_age < SV_STALL_WINDOW && !clear
         && SV_IRONS_MEMORY > 0.0f;
-    /* past the shore guard of the heading held: the next one within its guard, if any */
-    int any_free = 0;
+    /* past the shore guard of the heading held: the next one within its guard, if one
+     * is, away from the wind's estimate */
+    const int known = s->upwind_age < SV_IRONS_MEMORY;
+    int any_calm = 0;
     for (int32_t k = 0; k < sv_counts[at]; ++k) {
-        any_free = any_free || within_guard(at, k, gx, gy);
+        const int calm = away_from_wind(at, k, s->upwind, known) && within_guard(at, k, gx, gy);
+        any_calm = any_calm || calm;
     }
-    const int beyond = fix && !within_guard(at, c.heading_idx, gx, gy) && any_free;
+    const int beyond = located && !within_guard(at, c.heading_idx, gx, gy) && any_calm;
     const int switched = ((due && missed) || (stall_due && stalled) || beyond) && !site_changed;
     int32_t heading_idx = c.heading_idx;
     if (site_changed) {
@@ -276,20 +301,16 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     }
     const int restart = site_changed || switched;
     if (restart) {
-        /* the first heading from here in the list's order that is within its shore guard
-         * and not near the wind's estimate; else within its guard; else not near it */
-        const int known = s->upwind_age < SV_IRONS_MEMORY;
-        int32_t both = -1, free_k = -1, ok_k = -1;
+        /* the first heading from here in the list's order that is away from the wind's
+         * estimate and within its shore guard; else away from the wind; else this one */
+        int32_t both = -1, ok_k = -1;
         for (int32_t j = 0; j < sv_counts[at]; ++j) {
             const int32_t k = (heading_idx + j) % sv_counts[at];
-            const float off_wind = fabsf(wrap_pi(sv_headings[at][k] - s->upwind));
-            const int ok = !(known && off_wind < SV_IRONS_SKIP);
-            const int fr = within_guard(at, k, gx, gy);
-            both = (both < 0 && ok && fr) ? k : both;
-            free_k = (free_k < 0 && fr) ? k : free_k;
+            const int ok = away_from_wind(at, k, s->upwind, known);
+            both = (both < 0 && ok && within_guard(at, k, gx, gy)) ? k : both;
             ok_k = (ok_k < 0 && ok) ? k : ok_k;
         }
-        heading_idx = both >= 0 ? both : free_k >= 0 ? free_k : ok_k >= 0 ? ok_k : heading_idx;
+        heading_idx = both >= 0 ? both : ok_k >= 0 ? ok_k : heading_idx;
     }
     if (restart) {
         check_t = -SV_CHECK_GRACE;
@@ -491,6 +512,7 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_CHECK_SLOW {_f(cp.check_slow)}",
         f"#define SV_FAST_MEMORY {_f(cp.fast_memory)}",
         f"#define SV_RESUME {_f(cp.resume)}",
+        f"#define SV_DEAD_RECKON {_f(cp.dead_reckon)}",
         "",
         "/* reference points (m) of the sites, in order */",
         f"static const float sv_points[SV_N_SITES][2] = {{\n{rows(pts)}\n}};",

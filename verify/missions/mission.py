@@ -71,8 +71,9 @@ CONTROLLER_KEYS = {
     "resume_heading": ("resume", _same, dict(min=0.0, max=1.0)),
     "keep_heading_deg": ("keep_heading", _deg, dict(min=0.0, max=180.0)),
     "irons_tack": ("irons_tack", _same, dict(min=0.0, max=1.0)),
+    "dead_reckoning": ("dead_reckon", _same, dict(min=0.0, max=1.0)),
 }
-SWITCHES = {"resume_heading", "irons_tack"}  # keys that are 0 (off) or 1 (on)
+SWITCHES = {"resume_heading", "irons_tack", "dead_reckoning"}  # keys that are 0 (off) or 1 (on)
 PRESETS = ("sailverify", "paper")
 KINDS = ("voronoi", "line_following")
 # The line follower's settings ([line_following]): key -> (parameter, conversion, bounds).
