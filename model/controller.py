@@ -106,6 +106,15 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   just left takes the heading it held there, not the list's first. A beat zigzags
   between two cells, and each return would otherwise try the first heading again (often
   the one that stalled or crawled) before the one that worked.
+* Dead reckoning (``dead_reckon``, off by default; 1: on): after a first fix, a tick
+  without one carries the position on from the last along the compass, at the speed the
+  sail search last measured on the heading (else the best recent one); the site lookup
+  and the shore guards use it, so a boat blind for minutes still changes site. The
+  course check, the stall check and the sail search wait for fixes.
+* Shore guards (``Lookup.guard``, from the mission's ``guard_deg``/``guard_m``): a
+  heading is given up where the position lies past its guard's half-plane, for the next
+  one within its guard and away from the wind's estimate, and skipped there at a heading
+  change (`within_guard`, `skip_upwind`).
 * Integral rudder (``rudder_ki``, default 0 = the paper's proportional rudder): the
   integral of the error since the heading change (conditional integration: it grows
   only while the command stays inside the rudder's limits, and not past 90 degrees of
