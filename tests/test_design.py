@@ -88,6 +88,12 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     # every site its own margin, the controller's default (so the same boats), which the
     # kept sites must keep: repair used to drop every margin_m of its input
     text = re.sub(r"(?m)^(headings_deg = .*)$", r"\1\nmargin_m = 15.0", text)
+    # and shore guards that never act: the repaired mission gets guards made for its lists
+    text = re.sub(
+        r"(?m)^(headings_deg = \[[^,\]]*,[^,\]]*,[^,\]]*\])$",
+        r"\1\nguard_deg = [0.0, 0.0, 0.0]\nguard_m = [inf, inf, inf]",
+        text,
+    )
     (tmp_path / "in" / "mission.toml").write_text(text.replace(GOOD, DEFECT))
     out = tmp_path / "repaired"
     code, stdout, err = run_cli(["repair", c, "--out", out, "--budget-minutes", BUDGET], capsys)
@@ -110,6 +116,12 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     sites = {s.name: s for s in load_mission(out / "mission.toml").sites}
     assert all(sites[name].margin_m == 15.0 for name in kept)
     assert sites["D22"].margin_m is None  # chosen for headings it no longer has
+    from verify.design.guard import guard_keys
+    from verify.missions.mission import compile_mission
+
+    want = guard_keys(compile_mission(load_mission(out / "mission.toml")))["guard_m"]
+    assert [s.guard_m for s in sites.values()] == [None if g is None else tuple(g) for g in want]
+    assert sum(g is not None for g in want) >= 5
     # the same fresh seed before and after, never the search's
     b = json.loads((out / "before" / "manifest.json").read_text())["seed"]
     v = json.loads((out / "validation" / "manifest.json").read_text())["seed"]

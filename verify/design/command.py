@@ -174,7 +174,23 @@ def _write(out: Path, campaign, cm, plan, names, header, note):
         controller_keys(plan.controller),
         header,
     )
+    if any(s.guard_m is not None for s in campaign.mission.sites):
+        _guarded(out / MISSION_FILE, cm)
     rewrite_campaign(campaign.path, out / CAMPAIGN_FILE, MISSION_FILE, note=note)
+
+
+def _guarded(path: Path, cm) -> None:
+    """Give the written mission at ``path`` (compiled as ``cm``) shore guards computed
+    for the lists and margins it was given: its input had guards (`verify.design.guard`),
+    which hold only for the lists they were made for."""
+    import dataclasses
+
+    from verify.design.guard import guard_keys
+    from verify.design.mission_file import write_with_site_keys
+    from verify.missions.mission import load_mission
+
+    written = load_mission(path)
+    write_with_site_keys(written, guard_keys(dataclasses.replace(cm, mission=written)), path)
 
 
 def _validate(out: Path, log, quiet: bool, folder: str = "validation"):
