@@ -110,7 +110,8 @@ def test_guards_take_the_collisions_out_of_a_seeded_defect(tmp_path, capsys):
     code, stdout, err = run_cli(
         ["mission", "guards", mission, "--out", guarded / "mission.toml"], capsys
     )
-    assert code == 0, err and "headings guarded" in stdout
+    assert code == 0, err
+    assert "headings guarded" in stdout
     outcomes = {}
     for name, c in (("as is", campaign), ("guarded", guarded / "campaign.toml")):
         out = tmp_path / f"r_{name.replace(' ', '_')}"

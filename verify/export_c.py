@@ -463,14 +463,13 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
 
     from model.controller import make_lookup
 
+    # no guards: every distance inf, so that every heading is always within its guard
+    none = (np.zeros(cm.headings.shape), np.full(cm.headings.shape, np.inf))
     lk = make_lookup(
-        cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins, guard=cm.guards
+        cm.points, cm.headings, cm.counts, jnp.float32, margins=cm.margins, guard=cm.guards or none
     )
     margins = cm.leaving_margins(cp)
-    # no guards: every distance inf, so that every heading is always within its guard
-    guard = np.asarray(lk.guard) if lk.guard is not None else np.zeros((*np.shape(lk.headings), 3))
-    if lk.guard is None:
-        guard[..., 2] = np.inf
+    guard = np.asarray(lk.guard)
     pts, hd, ea, no = (np.asarray(a) for a in (lk.points, lk.headings, lk.east, lk.north))
     counts = np.asarray(lk.counts)
     # cos(check_tol) exactly as the JAX controller computes it in float32

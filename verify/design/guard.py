@@ -50,7 +50,8 @@ class Guards(Margins):
         box = (np.abs(self.xs - points[i, 0]) <= span) & (np.abs(self.ys - points[i, 1]) <= span)
         bx, by = self.xs[box], self.ys[box]
         held = self._held(i, bx, by, margin, clear.res) & (clear.values[box] > edge)
-        px, py = bx[held] - points[i, 0], by[held] - points[i, 1]
+        hx, hy = bx[held], by[held]
+        px, py = hx - points[i, 0], hy - points[i, 1]
         steps = np.arange(0.25 * clear.res, buffer_m + 0.25 * clear.res, 0.25 * clear.res)
         errs = np.array([-1.0, 0.0, 1.0]) * STEERING_ERROR_DEG
         grid = np.arange(0.0, 360.0, DIRECTION_STEP_DEG)
@@ -59,8 +60,8 @@ class Guards(Margins):
         directions, distances = [], []
         for h in headings_deg:
             th = bearing_to_math(float(h) + errs)
-            qx = bx[held][None, :, None] + np.cos(th)[:, None, None] * steps
-            qy = by[held][None, :, None] + np.sin(th)[:, None, None] * steps
+            qx = hx[None, :, None] + np.cos(th)[:, None, None] * steps
+            qy = hy[None, :, None] + np.sin(th)[:, None, None] * steps
             danger = (clear.at(qx, qy) <= edge).any(axis=(0, 2))
             if not danger.any():
                 directions.append(0.0)

@@ -336,8 +336,10 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         guard_deg = t.numbers("guard_deg", length=len(headings))  # one per heading
         guard_m = t.numbers("guard_m", length=len(headings), inf=True)
         if (guard_deg is None) != (guard_m is None):
-            key = "guard_m" if guard_m is None else "guard_deg"
-            raise t.error(key, "needed with " + ("guard_deg" if guard_m is None else "guard_m"))
+            missing, given = (
+                ("guard_m", "guard_deg") if guard_m is None else ("guard_deg", "guard_m")
+            )
+            raise t.error(missing, f"needed with {given}")
         t.done()
         for other in sites:
             if math.dist(other.point, p) <= DUPLICATE_TOL_M:
