@@ -90,6 +90,13 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   toward it and lost its way in the wind), for ``irons_memory`` seconds; until then a
   turn across the estimate goes the short way, a tack, which loses less ground where the
   boat has the speed to carry through the wind.
+* Bracketing the wind (``irons_spread``, off by default): a stalled bow says only that
+  the wind lies within ``irons_spread`` of it. While the estimate is known, a new stall's
+  arc is intersected with the estimate's and the estimate is the middle of the overlap
+  (`wind_estimate`; no overlap, the wind having shifted: the new bow alone). Two stalls
+  either side of the wind then bracket it, where taking each bow for the wind skipped
+  the one heading between them that was sailable and sent the boat back and forth
+  between the two that stalled.
 * Keeping a working heading (``keep_heading``, off by default): at a site change, a boat
   on course on its heading (compass within ``sail_on_course``) takes the new site's
   listed heading nearest it, if one is within ``keep_heading``, instead of the list's
@@ -248,6 +255,7 @@ class ControllerParams(NamedTuple):
     irons_sheet: float = 0.0  # sheet held for a stall window after one (rad): hauled flat
     irons_clear: float = deg_to_rad(45.0)  # ... or until the bow is this far off the wind (rad)
     irons_skip: float = deg_to_rad(30.0)  # after a stall, skip headings this near it (rad)
+    irons_spread: float = 0.0  # a stalled bow lies at most this far off the wind (rad); 0: off
     check_slow: float = 0.0  # a check also misses below this x the recent best speed (-); 0: off
     fast_memory: float = 600.0  # time constant of that best speed's fading (s, > 0)
     resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
@@ -305,6 +313,7 @@ class ControllerState(NamedTuple):
     rudder_i: jnp.ndarray  # integral of the heading error since the heading change (rad s)
     upwind: jnp.ndarray  # compass at the last stall: where the wind comes from, roughly (rad)
     upwind_age: jnp.ndarray  # time since that stall (s); inf: none yet
+    upwind_half: jnp.ndarray  # how far off the wind the estimate may be (rad; irons_spread)
     tack_age: jnp.ndarray  # time since a stall while turning to the target (a failed tack; s)
     bearing_away: jnp.ndarray  # bool: the sheet is at irons_sheet to bear away from it
     fast: jnp.ndarray  # the best trial speed of recent trials, any heading (m/s), fading
@@ -365,6 +374,7 @@ def controller_init(like, cp: ControllerParams) -> ControllerState:
         rudder_i=zero,
         upwind=zero,
         upwind_age=zero + jnp.inf,
+        upwind_half=zero,
         tack_age=zero + jnp.inf,
         bearing_away=izero > 0,
         fast=zero,
@@ -447,6 +457,21 @@ def rudder_law(e, cp: ControllerParams, integral=0.0):
     prop = -jnp.clip(cp.rudder_gain * e + cp.rudder_ki * integral, -cp.rudder_max, cp.rudder_max)
     lock = jnp.where(e >= 0.0, -cp.rudder_max, cp.rudder_max)
     return jnp.where(jnp.abs(e) > 0.5 * jnp.pi, lock, prop)
+
+
+def wind_estimate(upwind, half, age, compass, cp: ControllerParams):
+    """Where the wind comes from (rad) and how far off that may be (rad), after a stall
+    with the bow at ``compass`` (rad), given the estimate before it (``upwind``, ``half``,
+    made ``age`` s ago). A stalled bow lies within ``irons_spread`` of the wind, so the
+    wind lies in both stalls' arcs while the estimate is known: the middle of their
+    overlap (two stalls either side of the wind bracket it). Without an overlap (the wind
+    shifted), or with ``irons_spread`` 0, the bow alone."""
+    c = wrap_pi(upwind - compass)
+    lo = jnp.maximum(-cp.irons_spread, c - half)
+    hi = jnp.minimum(cp.irons_spread, c + half)
+    both = (cp.irons_spread > 0.0) & (age < cp.irons_memory) & (lo <= hi)
+    middle = wrap_pi(compass + 0.5 * (lo + hi))
+    return jnp.where(both, middle, compass), jnp.where(both, 0.5 * (hi - lo), cp.irons_spread)
 
 
 def turn_error(e, compass, upwind, known, cp: ControllerParams):
@@ -669,7 +694,9 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     # away, or round after it), not lying in irons: its compass says nothing of the wind
     steady = jnp.abs(wrap_pi(r.compass - cs.stall_heading)) <= cp.irons_clear
     no_way = window_due & slow & r.compass_ok & steady
-    upwind = jnp.where(no_way, r.compass, cs.upwind).astype(cs.upwind.dtype)
+    stalled_at, half = wind_estimate(cs.upwind, cs.upwind_half, cs.upwind_age, r.compass, cp)
+    upwind = jnp.where(no_way, stalled_at, cs.upwind).astype(cs.upwind.dtype)
+    upwind_half = jnp.where(no_way, half, cs.upwind_half).astype(cs.upwind_half.dtype)
     upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
     known = upwind_age < cp.irons_memory
     # no way on while still turning toward the target: the boat could not tack through
@@ -755,6 +782,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
         rudder_i=integral,
         upwind=upwind,
         upwind_age=upwind_age,
+        upwind_half=upwind_half,
         tack_age=tack_age,
         bearing_away=bearing_away,
         left_site=left_site,

@@ -130,6 +130,7 @@ def controller_init(cp):
         "rudder_i": 0.0,
         "upwind": 0.0,
         "upwind_age": math.inf,
+        "upwind_half": 0.0,
         "tack_age": math.inf,
         "bearing_away": False,
         "fast": 0.0,
@@ -190,6 +191,19 @@ def _restart_search(c, gx, gy, keep_trim):
         trial_t=0.0,
     )
     _mark(c, gx, gy)
+
+
+def _wind_estimate(c, compass, cp):
+    """(estimate, half-width) of the wind's direction after a stall with the bow at
+    ``compass`` (rad): the middle of the overlap of this stall's arc (``irons_spread``
+    either side of the bow) and the known estimate's, else the bow itself."""
+    if cp["irons_spread"] > 0.0 and c["upwind_age"] < cp["irons_memory"]:
+        d = _wrap(c["upwind"] - compass)
+        lo = max(-cp["irons_spread"], d - c["upwind_half"])
+        hi = min(cp["irons_spread"], d + c["upwind_half"])
+        if lo <= hi:
+            return _wrap(compass + 0.5 * (lo + hi)), 0.5 * (hi - lo)
+    return compass, cp["irons_spread"]
 
 
 def _within_guard(table, site, k, gx, gy):
@@ -272,8 +286,8 @@ def controller_step(c, r, table, cp, dt):
         # turned through more than irons_clear: spinning, not lying in irons
         steady = abs(_wrap(r["compass"] - c["stall_heading"])) <= cp["irons_clear"]
         no_way = window_due and slow and r["compass_ok"] and steady
-        if no_way:
-            c["upwind"] = r["compass"]  # the bow lies near the wind: remember where
+        if no_way:  # the bow lies near the wind: remember where
+            c["upwind"], c["upwind_half"] = _wind_estimate(c, r["compass"], cp)
         # no way on while still turning to the target: a tack that failed
         failed_tack = no_way and not on_held
         on_old = False

@@ -186,6 +186,7 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
         rudder_i=f(rng.normal(0, 0.5, n)),
         upwind=f(np.zeros(n)),  # drawn below
         upwind_age=f(np.zeros(n)),
+        upwind_half=f(np.zeros(n)),  # drawn below
         bearing_away=np.zeros(n, bool),
         tack_age=f(np.zeros(n)),  # drawn below
         fast=f(np.zeros(n)),  # these three drawn below
@@ -260,6 +261,9 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
     # drawn last, likewise: dead reckoning from a position near the boat's
     cp = cp._replace(dead_reckon=f(rng.choice([0.0, 1.0], n)))
     ctrl = ctrl._replace(dr_x=f(x + rng.normal(0, 30, n)), dr_y=f(y + rng.normal(0, 30, n)))
+    # drawn last, likewise: how far off the wind a stalled bow lies, and the estimate's arc
+    cp = cp._replace(irons_spread=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 1.0))))
+    ctrl = ctrl._replace(upwind_half=f(u(0.0, 1.0) * cp.irons_spread))
     state = state._replace(ctrl=ctrl)
     params = SimParams(boat_p, wind_p, sensor_p, cp, lookup=None)
     return state, noise, params, f(dt)

@@ -288,6 +288,33 @@ def test_a_stall_while_still_turning_to_the_target_is_a_failed_tack():
     assert tack_age(math.pi / 2 - 0.1) == math.inf  # stalled on the heading itself
 
 
+def test_two_stalls_either_side_of_the_wind_bracket_it_with_irons_spread():
+    """Brest, scenario 315 of the CI campaign: a southerly, a site listing 180, 140 and
+    110 deg. The boat stalls on 180 (its bow 15 deg right of the wind), then on 140 (25
+    deg left); taking each stalled bow for the wind, the second estimate (with the
+    compass's bias) skips 110 and sends the boat back to 180, and round again, each time
+    a gybe nearer the shore. A stalled bow only says that the wind lies within
+    ``irons_spread`` of it: two stalls bracket the wind, and 110 is taken. Here: headings
+    0, 40 and 66 deg, stalls on the first two."""
+    lookup = make_lookup([[0.0, 0.0]], [[0.0, 0.7, 1.15]], [3], F)
+    cp = IRONS._replace(check_grace=F(120.0))
+
+    def after_two_stalls(cp):
+        s = controller_init(F(0.0), cp)._replace(site=jnp.int32(0))
+        taken = []
+        for bow in (0.0, 0.7):  # at rest on the heading held, for one stall window
+            for _ in range(30):
+                s, _ = tick(s, reading(0.0, 0.0, compass=bow), lookup, cp, 1.0)
+            taken.append(int(s.heading_idx))
+        return taken, float(s.upwind)
+
+    assert after_two_stalls(cp)[0] == [1, 0]  # back to the heading it stalled on first
+    taken, upwind = after_two_stalls(cp._replace(irons_spread=F(math.radians(30.0))))
+    assert taken == [1, 2]
+    # the middle of the two arcs' overlap, [0.7 rad - 30 deg, 0 + 30 deg]
+    assert upwind == pytest.approx(0.35)
+
+
 def test_a_boat_on_course_keeps_its_heading_in_a_new_site_that_lists_it():
     """Site 1 lists south, then north + 6 deg, then east. A boat on course north in site 0
     (its second heading) that crosses into site 1 takes north + 6 deg with keep_heading 20

@@ -53,7 +53,7 @@ void sv_run(int n, const float *gx, const float *gy, const int *gok, const float
 # getting-out-of-trouble mechanism busy (no hysteresis, so sites change often; a stall
 # threshold that the traces' slow boats trip, which also feeds the wind's estimate; an
 # early unpinning; the integral rudder; the sweep's early end; the slow check, and the
-# heading resumed on a return to the site just left).
+# heading resumed on a return to the site just left; stalls bracketing the wind).
 SETTINGS = {
     "defaults": {},
     "active": dict(
@@ -64,6 +64,7 @@ SETTINGS = {
         rudder_ki=0.4,
         sweep_stop=0.5,
         irons_memory=600.0,
+        irons_spread=0.5,
         check_slow=0.5,
         fast_memory=300.0,
         resume=1.0,

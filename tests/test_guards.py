@@ -161,3 +161,39 @@ def test_a_bad_guard_is_refused_in_one_line(tmp_path, capsys, lines, field, says
     code, stdout, err = run_cli(["mission", "check", folder / "mission.toml"], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert f"sites[0].{field}" in err and says in err and "Traceback" not in err
+
+
+def test_a_site_whose_guards_leave_no_sailable_heading_is_named_cornered(tmp_path, capsys):
+    """A site 200 m off a straight north shore listing north (onto the shore), then 150
+    and 210 deg (away from it): near the shore north is given up, so in a wind in which
+    neither 150 nor 210 can be sailed (both within the no-go angle plus the steering
+    error, 25 + 12 deg, of it: winds from 173 to 187) no heading is both sailable and
+    within its guard there, and in no other wind."""
+    from tests.campaign_files import NORTH_SHORE, write_mission
+    from verify.design.guard import cornered
+
+    path = write_mission(
+        tmp_path,
+        "corner",
+        start=(1000, 1000),
+        target=(3000, 1000),
+        start_heading=90.0,
+        sites=[
+            ("S", (2000, 2300), (0, 150, 210)),
+            ("A", (1000, 1000), (90, 0, 180)),
+            ("B", (3000, 1000), (270, 0, 180)),
+        ],
+        area="0.0, 0.0, 4000.0, 3000.0",
+        land=NORTH_SHORE,
+    )
+    cm = compile_mission(load_mission(path))
+    keys = guard_keys(cm)
+    got = cornered(cm, keys["guard_deg"], keys["guard_m"], no_go_deg=25.0)
+    winds, share = got["S"]
+    assert winds == [[175.0, 185.0]]
+    assert 0.0 < share < 0.5  # only the water by the shore
+    code, stdout, err = run_cli(
+        ["mission", "guards", path, "--out", tmp_path / "guarded.toml"], capsys
+    )
+    assert code == 0, err
+    assert "cornered: " in stdout and "  S: " in stdout  # with the boat's own no-go angle

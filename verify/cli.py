@@ -17,6 +17,7 @@ from verify import __version__
 from verify.errors import COMMAND_LINE, EXIT_BAD_INPUT, InputError, Stopped
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
+CORNERED_SHOWN = 10  # cornered sites `mission guards` names, the largest share first
 
 
 class PositiveNumber(click.ParamType):
@@ -177,7 +178,8 @@ def mission_guards(mission_file: Path, out: Path, buffer_m: float):
     direction allows. Writes a copy of MISSION with guard_deg and guard_m set."""
     import numpy as np
 
-    from verify.design.guard import guard_keys
+    from verify.analysis.audit import no_go_deg
+    from verify.design.guard import cornered, guard_keys
     from verify.design.mission_file import write_with_site_keys
 
     cm = _compiled(mission_file)
@@ -187,6 +189,17 @@ def mission_guards(mission_file: Path, out: Path, buffer_m: float):
     total = sum(len(s.headings_deg) for s in cm.mission.sites)
     sites = sum(c is not None for c in keys["guard_m"])
     click.echo(f"wrote {out}: {guarded} of {total} headings guarded, in {sites} sites")
+    corner = cornered(cm, keys["guard_deg"], keys["guard_m"], no_go_deg(cm))
+    if corner:
+        worst = sorted(corner.items(), key=lambda kv: -kv[1][1])
+        click.echo(
+            f"cornered: {len(corner)} sites have water where, in some wind, no heading is both "
+            "sailable and within its guard (a boat there holds one onto the land or lies in "
+            "irons by it); the most:"
+        )
+        for name, (winds, share) in worst[:CORNERED_SHOWN]:
+            ranges = ", ".join(f"{a:g}-{b:g}" for a, b in winds)
+            click.echo(f"  {name}: {100 * share:.0f} % of its water, winds from {ranges}")
     return 0
 
 

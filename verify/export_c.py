@@ -58,6 +58,7 @@ typedef struct {
     float off_course_t, stall_t, stall_x, stall_y, rudder_i;
     float stall_heading; /* compass at the start of the stall window (rad) */
     float upwind, upwind_age; /* compass at the last stall (rad), time since (s) */
+    float upwind_half; /* how far off the wind that estimate may be (rad) */
     float tack_age; /* time since a stall while turning to the target: a failed tack (s) */
     int32_t bearing_away;     /* nonzero: the sheet is at SV_IRONS_SHEET to bear away */
     float fast;               /* best recent trial speed, any heading (m/s), fading */
@@ -159,6 +160,7 @@ void sv_init(sv_state *s)
     s->rudder_i = 0.0f;
     s->upwind = 0.0f;
     s->upwind_age = INFINITY;
+    s->upwind_half = 0.0f;
     s->tack_age = INFINITY;
     s->bearing_away = 0;
     s->fast = 0.0f;
@@ -199,6 +201,23 @@ static int within_guard(int32_t i, int32_t k, float x, float y)
 {
     const float dx = x - sv_points[i][0], dy = y - sv_points[i][1];
     return dx * sv_guard[i][k][0] + dy * sv_guard[i][k][1] <= sv_guard[i][k][2];
+}
+
+/* the wind's estimate and its half-width (rad) after a stall with the bow at compass:
+ * the middle of the overlap of this stall's arc (SV_IRONS_SPREAD either side of the
+ * bow) and the known estimate's; else the bow itself */
+static void wind_estimate(const sv_state *c, float compass, float *upwind, float *half)
+{
+    const float d = wrap_pi(c->upwind - compass);
+    const float lo = fmaxf(-SV_IRONS_SPREAD, d - c->upwind_half);
+    const float hi = fminf(SV_IRONS_SPREAD, d + c->upwind_half);
+    if (SV_IRONS_SPREAD > 0.0f && c->upwind_age < SV_IRONS_MEMORY && lo <= hi) {
+        *upwind = wrap_pi(compass + 0.5f * (lo + hi));
+        *half = 0.5f * (hi - lo);
+    } else {
+        *upwind = compass;
+        *half = SV_IRONS_SPREAD;
+    }
 }
 
 /* whether heading k of site i is away from the wind's estimate (while it is known) */
@@ -259,7 +278,10 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const int no_way = window_due && slow && in->compass_ok != 0 && steady;
     /* no way on while still turning to the target: a tack that failed */
     s->tack_age = (no_way && !on_old) ? 0.0f : c.tack_age + dt;
-    s->upwind = no_way ? in->compass : c.upwind;
+    s->upwind = c.upwind;
+    s->upwind_half = c.upwind_half;
+    if (no_way)
+        wind_estimate(&c, in->compass, &s->upwind, &s->upwind_half);
     s->upwind_age = no_way ? 0.0f : c.upwind_age + dt;
     const int clear = in->compass_ok != 0
         && fabsf(wrap_pi(in->compass - s->upwind)) > SV_IRONS_CLEAR;
@@ -508,6 +530,7 @@ def tables_text(cm, cp, name: str, sha: str) -> str:
         f"#define SV_IRONS_SHEET {_f(cp.irons_sheet)}",
         f"#define SV_IRONS_CLEAR {_f(cp.irons_clear)}",
         f"#define SV_IRONS_SKIP {_f(cp.irons_skip)}",
+        f"#define SV_IRONS_SPREAD {_f(cp.irons_spread)}",
         f"#define SV_CHECK_SLOW {_f(cp.check_slow)}",
         f"#define SV_FAST_MEMORY {_f(cp.fast_memory)}",
         f"#define SV_RESUME {_f(cp.resume)}",

@@ -51,7 +51,7 @@ def _angle_diff(a, b):
     return np.abs(bearing_offset(np.asarray(a), b))
 
 
-def _ranges(winds, bad) -> list[list[float]]:
+def wind_ranges(winds, bad) -> list[list[float]]:
     """Contiguous wind ranges [from, to] (deg) where ``bad`` holds, on a circular grid."""
     winds, bad = list(winds), list(bad)
     if not any(bad):
@@ -256,7 +256,7 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
                 )
                 fails.setdefault(key, []).append(float(w))
         progress = [
-            {"reason": k, "winds_deg": _ranges(grid, [w in v for w in grid])}
+            {"reason": k, "winds_deg": wind_ranges(grid, [w in v for w in grid])}
             for k, v in fails.items()
         ]
         checks = {
@@ -277,7 +277,7 @@ def static_checks(cm, no_go_deg: float, wind_step_deg: float = 5.0) -> dict:
                     }
                     for h, lead in zip(s.headings_deg, leads[i], strict=True)
                 ],
-                "unsailable_winds_deg": _ranges(fine, bad_wind),
+                "unsailable_winds_deg": wind_ranges(fine, bad_wind),
                 "aground": aground,
                 "progress_failures": progress,
                 "checks": checks,
@@ -412,12 +412,19 @@ def sweep_speeds(campaign=None) -> tuple[tuple[float, ...], str]:
     return tuple(float(v) for v in speeds), f"campaign {campaign.path}"
 
 
-def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, sweep=True):
-    """All checks; returns the audit as a JSON-ready dict with an overall verdict."""
+def no_go_deg(cm) -> float:
+    """The no-go half-angle (deg) of the mission's boat under its controller's sheets."""
     from model.polar import no_go_angle
 
     c = cm.mission.controller
-    nogo = rad_to_deg(no_go_angle(1.0, cm.mission.boat, c.rudder_max, c.sheet_min, c.sheet_max))
+    return float(
+        rad_to_deg(no_go_angle(1.0, cm.mission.boat, c.rudder_max, c.sheet_min, c.sheet_max))
+    )
+
+
+def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, sweep=True):
+    """All checks; returns the audit as a JSON-ready dict with an overall verdict."""
+    nogo = no_go_deg(cm)
     result = static_checks(cm, nogo, wind_step_deg)
     m = cm.mission
     result["mission"] = {"name": m.name, "sha256": m.sha256}

@@ -28,7 +28,8 @@ import math
 
 import numpy as np
 
-from model.angles import bearing_to_math
+from model.angles import bearing_offset, bearing_to_math
+from verify.analysis.audit import wind_ranges
 from verify.design.layout import STEERING_ERROR_DEG, Margins, clearance
 
 # how far ahead of the boat the land must be for a heading to be given up (m): the boat
@@ -41,16 +42,23 @@ class Guards(Margins):
     """The shore guards of a site's headings, from where a boat holds the site (its cell
     and the water its margin adds past the edge)."""
 
-    def of(self, i: int, headings_deg, margin: float, buffer_m: float = BUFFER_M):
-        """([H] compass deg, [H] m) the guard of each heading of site i's list (compass
-        deg; distance inf: no guard), the site held ``margin`` metres past its edge."""
-        m, clear, points = self.cm.mission, self.clear, self.points
-        edge = m.hull_margin_m + clear.res
+    def held_nodes(self, i: int, margin: float):
+        """(x, y) (m) of the raster nodes in water where a boat holds site i, its cell and
+        ``margin`` metres past its edge."""
+        clear, points = self.clear, self.points
+        edge = self.cm.mission.hull_margin_m + clear.res
         span = self.cell_r[i] + margin + clear.res
         box = (np.abs(self.xs - points[i, 0]) <= span) & (np.abs(self.ys - points[i, 1]) <= span)
         bx, by = self.xs[box], self.ys[box]
         held = self._held(i, bx, by, margin, clear.res) & (clear.values[box] > edge)
-        hx, hy = bx[held], by[held]
+        return bx[held], by[held]
+
+    def of(self, i: int, headings_deg, margin: float, buffer_m: float = BUFFER_M):
+        """([H] compass deg, [H] m) the guard of each heading of site i's list (compass
+        deg; distance inf: no guard), the site held ``margin`` metres past its edge."""
+        clear, points = self.clear, self.points
+        edge = self.cm.mission.hull_margin_m + clear.res
+        hx, hy = self.held_nodes(i, margin)
         px, py = hx - points[i, 0], hy - points[i, 1]
         steps = np.arange(0.25 * clear.res, buffer_m + 0.25 * clear.res, 0.25 * clear.res)
         errs = np.array([-1.0, 0.0, 1.0]) * STEERING_ERROR_DEG
@@ -88,6 +96,45 @@ def mission_guards(cm, buffer_m: float = BUFFER_M):
         g.of(i, s.headings_deg, float(margins[i]), buffer_m) for i, s in enumerate(cm.mission.sites)
     ]
     return [d for d, _ in out], [c for _, c in out]
+
+
+def cornered(cm, guard_deg, guard_m, no_go_deg: float, wind_step_deg: float = 5.0):
+    """Where a site's guards leave no way out. For each site of the compiled mission
+    ``cm`` with guards (``guard_deg``, ``guard_m``: compass deg and m per heading, None
+    for a site without, as `guard_keys` gives them): the winds (FROM, compass deg, on a
+    ``wind_step_deg`` grid) in which its list has a sailable heading (more than
+    ``no_go_deg`` plus `layout.STEERING_ERROR_DEG` off the wind: nearer, a boat crawls
+    and stalls) but some water where a boat holds the site, and may hold some heading,
+    has none both sailable and within its guard, and the largest share of that water so
+    cornered. There the controller holds a
+    heading past its guard (the wind's estimate comes first) or lies in irons by the
+    shore: such runs end on it. Returns {site name: (wind ranges [[from, to], ...] deg,
+    share)} for the sites cornered in some wind."""
+    g = Guards(cm, cm.points, clearance(cm))
+    margins = cm.leaving_margins()
+    winds = np.arange(0.0, 360.0, wind_step_deg)
+    out = {}
+    for i, site in enumerate(cm.mission.sites):
+        if guard_m[i] is None:
+            continue
+        hs = np.asarray(site.headings_deg, float)
+        far = np.isinf(np.asarray(guard_m[i], float))
+        hx, hy = g.held_nodes(i, float(margins[i]))
+        th = bearing_to_math(np.asarray(guard_deg[i], float))
+        along = (hx - g.points[i, 0])[None, :] * np.cos(th)[:, None]
+        along = along + (hy - g.points[i, 1])[None, :] * np.sin(th)[:, None]
+        free = far[:, None] | (along <= np.asarray(guard_m[i], float)[:, None])  # [H, nodes]
+        off = np.abs(bearing_offset(hs[None, :], winds[:, None]))
+        sailable = off > no_go_deg + STEERING_ERROR_DEG  # [winds, H]
+        # where some heading is within its guard, in winds where some heading is sailable
+        # (the water past every guard, and the winds none of the list can sail, are
+        # another flaw, which the controller meets without guards)
+        stuck = ~(sailable[:, :, None] & free[None, :, :]).any(axis=1)  # [winds, nodes]
+        stuck &= sailable.any(axis=1)[:, None] & free.any(axis=0)[None, :]
+        share = stuck.mean(axis=1) if stuck.shape[1] else np.zeros(len(winds))
+        if share.any():
+            out[site.name] = (wind_ranges(winds.tolist(), share > 0), float(share.max()))
+    return out
 
 
 def guard_keys(cm, buffer_m: float = BUFFER_M) -> dict:

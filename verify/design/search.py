@@ -86,6 +86,10 @@ CONTROLLER_TRIES = (
     # a beat holds its tack across cells (on open water with flank sites it more than
     # doubled the arrivals in a head wind; on lists not made for it, collisions)
     {"keep_heading": math.radians(20.0)},
+    # a stalled bow lies within 30 deg of the wind: two stalls bracket it (on the shipped
+    # Brest mission a boat stalled either side of a southerly, then gybed round between
+    # the two headings onto the shore; docs/missions.md)
+    {"irons_memory": 600.0, "irons_spread": math.radians(30.0)},
 )
 MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes cost compile time)
 # A change is kept only when it lowers the training cost (summed over the training

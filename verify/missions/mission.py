@@ -66,6 +66,7 @@ CONTROLLER_KEYS = {
     "irons_sheet_deg": ("irons_sheet", _deg, dict(min=0.0, max=90.0)),
     "irons_clear_deg": ("irons_clear", _deg, dict(min=0.0, max=180.0)),
     "irons_skip_deg": ("irons_skip", _deg, dict(min=0.0, max=180.0)),
+    "irons_spread_deg": ("irons_spread", _deg, dict(min=0.0, max=90.0)),
     "check_slow": ("check_slow", _same, dict(min=0.0, max=1.0)),
     "fast_memory_s": ("fast_memory", _same, dict(min=0.0, min_open=True)),
     "resume_heading": ("resume", _same, dict(min=0.0, max=1.0)),
