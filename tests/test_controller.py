@@ -290,7 +290,7 @@ def test_a_stall_while_still_turning_to_the_target_is_a_failed_tack():
 
 def test_two_stalls_either_side_of_the_wind_bracket_it_with_irons_spread():
     """Brest, scenario 315 of the CI campaign: a southerly, a site listing 180, 140 and
-    110 deg. The boat stalls on 180 (its bow 15 deg right of the wind), then on 140 (25
+    110 deg. The boat stalls on 180 (its bow 18 deg right of the wind), then on 140 (23
     deg left); taking each stalled bow for the wind, the second estimate (with the
     compass's bias) skips 110 and sends the boat back to 180, and round again, each time
     a gybe nearer the shore. A stalled bow only says that the wind lies within
