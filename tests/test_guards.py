@@ -2,6 +2,7 @@
 force of what a guard promises, on a seeded defect that the engine runs, and in the
 mission file."""
 
+import json
 import math
 
 import numpy as np
@@ -197,3 +198,11 @@ def test_a_site_whose_guards_leave_no_sailable_heading_is_named_cornered(tmp_pat
     )
     assert code == 0, err
     assert "cornered: " in stdout and "  S: " in stdout  # with the boat's own no-go angle
+    # and the audit of the guarded mission lists it (not in its verdict)
+    code, stdout, err = run_cli(
+        ["audit", tmp_path / "guarded.toml", "--no-sweep", "--out", tmp_path / "a"], capsys
+    )
+    assert "cornered by their guards" in stdout, stdout + err
+    listed = json.loads((tmp_path / "a" / "audit.json").read_text())["cornered"]
+    assert "S" in {c["site"] for c in listed}
+    assert all(0.0 < c["share"] <= 1.0 for c in listed)

@@ -304,6 +304,14 @@ def audit_command(mission_file, out, wind_step, no_sweep, campaign_file):
         for f in s["progress_failures"][:4]:
             winds = ", ".join(f"{a:g}-{b:g}" for a, b in f["winds_deg"])
             click.echo(f"      {f['reason']} for winds from {winds} deg")
+    if result.get("cornered"):
+        worst = ", ".join(
+            f"{c['site']} ({100 * c['share']:.0f} %)" for c in result["cornered"][:CORNERED_SHOWN]
+        )
+        click.echo(
+            f"cornered by their guards (not a verdict: where to look, `mission guards`): "
+            f"{len(result['cornered'])} sites, the most: {worst}"
+        )
     if "sweep" in result:
         sw = result["sweep_summary"]
         click.echo(

@@ -428,6 +428,17 @@ def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, s
     result = static_checks(cm, nogo, wind_step_deg)
     m = cm.mission
     result["mission"] = {"name": m.name, "sha256": m.sha256}
+    if any(s.guard_m is not None for s in m.sites):
+        from verify.design.guard import cornered
+
+        # where to look, not a verdict: a mission with guards near every shore has many
+        corner = cornered(
+            cm, [s.guard_deg for s in m.sites], [s.guard_m for s in m.sites], nogo, wind_step_deg
+        )
+        result["cornered"] = [
+            {"site": k, "winds_deg": w, "share": round(v, 4)}
+            for k, (w, v) in sorted(corner.items(), key=lambda kv: -kv[1][1])
+        ]
     if sweep:
         runs = wind_sweep(cm, wind_step_deg, speeds, horizon_max_s)
         # A boat put in the water head to wind (inside the no-go zone) with no waves stays
