@@ -191,13 +191,12 @@ def mission_guards(mission_file: Path, out: Path, buffer_m: float):
     click.echo(f"wrote {out}: {guarded} of {total} headings guarded, in {sites} sites")
     corner = cornered(cm, keys["guard_deg"], keys["guard_m"], no_go_deg(cm))
     if corner:
-        worst = sorted(corner.items(), key=lambda kv: -kv[1][1])
         click.echo(
             f"cornered: {len(corner)} sites have water where, in some wind, no heading is both "
             "sailable and within its guard (a boat there holds one onto the land or lies in "
             "irons by it); the most:"
         )
-        for name, (winds, share) in worst[:CORNERED_SHOWN]:
+        for name, (winds, share) in list(corner.items())[:CORNERED_SHOWN]:
             ranges = ", ".join(f"{a:g}-{b:g}" for a, b in winds)
             click.echo(f"  {name}: {100 * share:.0f} % of its water, winds from {ranges}")
     return 0

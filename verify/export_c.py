@@ -278,9 +278,7 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     const int no_way = window_due && slow && in->compass_ok != 0 && steady;
     /* no way on while still turning to the target: a tack that failed */
     s->tack_age = (no_way && !on_old) ? 0.0f : c.tack_age + dt;
-    s->upwind = c.upwind;
-    s->upwind_half = c.upwind_half;
-    if (no_way)
+    if (no_way) /* else the estimate stays as it was */
         wind_estimate(&c, in->compass, &s->upwind, &s->upwind_half);
     s->upwind_age = no_way ? 0.0f : c.upwind_age + dt;
     const int clear = in->compass_ok != 0

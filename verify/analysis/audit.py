@@ -436,8 +436,7 @@ def audit(cm, wind_step_deg=5.0, speeds=DEFAULT_SPEEDS, horizon_max_s=86400.0, s
             cm, [s.guard_deg for s in m.sites], [s.guard_m for s in m.sites], nogo, wind_step_deg
         )
         result["cornered"] = [
-            {"site": k, "winds_deg": w, "share": round(v, 4)}
-            for k, (w, v) in sorted(corner.items(), key=lambda kv: -kv[1][1])
+            {"site": k, "winds_deg": w, "share": round(v, 4)} for k, (w, v) in corner.items()
         ]
     if sweep:
         runs = wind_sweep(cm, wind_step_deg, speeds, horizon_max_s)

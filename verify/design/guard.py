@@ -109,7 +109,7 @@ def cornered(cm, guard_deg, guard_m, no_go_deg: float, wind_step_deg: float = 5.
     cornered. There the controller holds a
     heading past its guard (the wind's estimate comes first) or lies in irons by the
     shore: such runs end on it. Returns {site name: (wind ranges [[from, to], ...] deg,
-    share)} for the sites cornered in some wind."""
+    share)} for the sites cornered in some wind, the largest share first."""
     g = Guards(cm, cm.points, clearance(cm))
     margins = cm.leaving_margins()
     winds = np.arange(0.0, 360.0, wind_step_deg)
@@ -134,7 +134,7 @@ def cornered(cm, guard_deg, guard_m, no_go_deg: float, wind_step_deg: float = 5.
         share = stuck.mean(axis=1) if stuck.shape[1] else np.zeros(len(winds))
         if share.any():
             out[site.name] = (wind_ranges(winds.tolist(), share > 0), float(share.max()))
-    return out
+    return dict(sorted(out.items(), key=lambda kv: -kv[1][1]))
 
 
 def guard_keys(cm, buffer_m: float = BUFFER_M) -> dict:
