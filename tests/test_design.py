@@ -88,7 +88,8 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     # every site its own margin, the controller's default (so the same boats), which the
     # kept sites must keep: repair used to drop every margin_m of its input
     text = re.sub(r"(?m)^(headings_deg = .*)$", r"\1\nmargin_m = 15.0", text)
-    # and shore guards that never act: the repaired mission gets guards made for its lists
+    # and shore guards that never act: the repaired mission's new lists get guards made for
+    # them, its kept ones keep theirs
     text = re.sub(
         r"(?m)^(headings_deg = \[[^,\]]*,[^,\]]*,[^,\]]*\])$",
         r"\1\nguard_deg = [0.0, 0.0, 0.0]\nguard_m = [inf, inf, inf]",
@@ -119,9 +120,13 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     from verify.design.guard import guard_keys
     from verify.missions.mission import compile_mission
 
+    # the kept sites keep the guards they had (these never act, so none is written); the
+    # changed lists get guards made for them, the ones the search judged them with
     want = guard_keys(compile_mission(load_mission(out / "mission.toml")))["guard_m"]
-    assert [s.guard_m for s in sites.values()] == [None if g is None else tuple(g) for g in want]
-    assert sum(g is not None for g in want) >= 5
+    for (name, site), g in zip(sites.items(), want, strict=True):
+        made = None if g is None else tuple(g)
+        assert site.guard_m == (None if name in kept else made), name
+    assert sum(site.guard_m is not None for site in sites.values()) >= 1
     # the same fresh seed before and after, never the search's
     b = json.loads((out / "before" / "manifest.json").read_text())["seed"]
     v = json.loads((out / "validation" / "manifest.json").read_text())["seed"]

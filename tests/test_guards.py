@@ -206,3 +206,62 @@ def test_a_site_whose_guards_leave_no_sailable_heading_is_named_cornered(tmp_pat
     listed = json.loads((tmp_path / "a" / "audit.json").read_text())["cornered"]
     assert "S" in {c["site"] for c in listed}
     assert all(0.0 < c["share"] <= 1.0 for c in listed)
+
+
+def test_a_design_search_judges_a_guarded_mission_as_it_writes_it(tmp_path, capsys):
+    # the search's lists and the mission it writes fly the same guards: the input's own
+    # for the lists it keeps (D22's wrong heading, which they take the collisions from),
+    # guards computed with the mission's [guards] buffer_m for a list it changes
+    from verify.design.command import _guarded, _margins, _write
+    from verify.design.evaluate import Judge
+    from verify.design.search import Sailor, new_plan, plan_copy
+    from verify.engine.campaign import load_campaign, sample_columns
+    from verify.engine.results import read_scenarios
+
+    wrong = one_heading_wrong(tmp_path / "wrong")
+    guarded = tmp_path / "guarded"
+    guarded.mkdir()
+    (guarded / "campaign.toml").write_text(wrong.read_text())
+    code, _, err = run_cli(
+        ["mission", "guards", wrong.parent / "mission.toml", "--out", guarded / "mission.toml"],
+        capsys,
+    )
+    assert code == 0, err
+    campaign = load_campaign(guarded / "campaign.toml")
+    m = campaign.mission
+    assert m.guard_buffer_m == BUFFER_M  # written by mission guards
+    cm = compile_mission(m)
+    sailor = Sailor(cm)
+    given = [list(s.headings_deg) for s in m.sites]
+    points = np.array([s.point for s in m.sites], float)
+    plan = _guarded(new_plan(sailor, points, given, given_margins=_margins(m)), sailor, m)
+    # the first site (after D22) with an alternative list that needs a guard
+    held = plan.leaving_margins()
+    d9, k = next(
+        (i, k)
+        for i in range([s.name for s in m.sites].index("D22") + 1, len(m.sites))
+        for k in range(1, len(plan.options[i]))
+        if np.isfinite(plan.guards.of(i, plan.options[i][k], held[i])[1]).any()
+    )
+    plan.choice[d9] = k
+    n = 128
+    judge = Judge(cm, campaign, sample_columns(campaign, np.arange(n)))
+    judged = judge.run([plan.table()] * n, np.arange(n))["outcome"]
+    bare = plan_copy(plan)
+    bare.guards = None
+    unguarded = judge.run([bare.table()] * n, np.arange(n))["outcome"]
+    out = tmp_path / "designed"
+    _write(out, campaign, cm, plan, [s.name for s in m.sites], ["a test"], "a test")
+    written = load_mission(out / "mission.toml")
+    assert written.guard_buffer_m == BUFFER_M
+    assert written.sites[d9].headings_deg == tuple(plan.lists()[d9])
+    assert written.sites[d9].guard_m == tuple(plan.guard_lists()[d9][1])
+    code, _, err = run_cli(
+        ["run", out / "campaign.toml", "--out", tmp_path / "r", "--scenarios", str(n), "--quiet"],
+        capsys,
+    )
+    assert code in (0, 1), err
+    ran = read_scenarios(tmp_path / "r").sort_values("scenario_id")["outcome"].tolist()
+    assert list(judged) == ran
+    # judged without guards, the same lists collide
+    assert (unguarded == "collision").sum() >= 3 > (judged == "collision").sum()

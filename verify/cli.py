@@ -165,11 +165,12 @@ def mission_margins(mission_file: Path, out: Path, cap: float):
 @click.option(
     "--buffer-m",
     type=click.FloatRange(min=0.0, min_open=True),
-    default=60.0,
-    show_default=True,
-    help="How far ahead of the boat the land must be for a heading to be given up (m).",
+    default=None,
+    help="How far ahead of the boat the land must be for a heading to be given up (m; "
+    "default: the mission's [guards] buffer_m, else 60). Written to [guards] buffer_m, "
+    "with which design and repair compute the guards of the lists they try.",
 )
-def mission_guards(mission_file: Path, out: Path, buffer_m: float):
+def mission_guards(mission_file: Path, out: Path, buffer_m: float | None):
     """Give every heading that can reach land its shore guard: a half-plane past which
     the boat gives the heading up for the next one of its list (the fix more than
     guard_m metres from the reference point toward guard_deg). It holds every raster
@@ -179,12 +180,14 @@ def mission_guards(mission_file: Path, out: Path, buffer_m: float):
     import numpy as np
 
     from verify.analysis.audit import no_go_deg
-    from verify.design.guard import cornered, guard_keys
+    from verify.design.guard import BUFFER_M, cornered, guard_keys
     from verify.design.mission_file import write_with_site_keys
 
     cm = _compiled(mission_file)
+    if buffer_m is None:
+        buffer_m = cm.mission.guard_buffer_m or BUFFER_M
     keys = guard_keys(cm, buffer_m)
-    write_with_site_keys(cm.mission, keys, out)
+    write_with_site_keys(cm.mission, keys, out, {("guards", "buffer_m"): float(buffer_m)})
     guarded = sum(int(np.isfinite(c).sum()) for c in keys["guard_m"] if c is not None)
     total = sum(len(s.headings_deg) for s in cm.mission.sites)
     sites = sum(c is not None for c in keys["guard_m"])

@@ -173,24 +173,23 @@ def _write(out: Path, campaign, cm, plan, names, header, note):
         sites,
         controller_keys(plan.controller),
         header,
+        None if plan.guards is None else plan.guards.buffer_m,
     )
-    if any(s.guard_m is not None for s in campaign.mission.sites):
-        _guarded(out / MISSION_FILE, cm)
     rewrite_campaign(campaign.path, out / CAMPAIGN_FILE, MISSION_FILE, note=note)
 
 
-def _guarded(path: Path, cm) -> None:
-    """Give the written mission at ``path`` (compiled as ``cm``) shore guards computed
-    for the lists and margins it was given: its input had guards (`verify.design.guard`),
-    which hold only for the lists they were made for."""
-    import dataclasses
+def _guarded(plan, sailor, mission):
+    """``plan`` judged and written with shore guards when the input ``mission`` has them:
+    guards hold only for the list and margin they were made for, so each list the search
+    tries gets its own (computed with the mission's [guards] buffer_m;
+    `verify.design.guard`), and the mission's own lists keep the guards written for them."""
+    from verify.design.guard import BUFFER_M
 
-    from verify.design.guard import guard_keys
-    from verify.design.mission_file import write_with_site_keys
-    from verify.missions.mission import load_mission
-
-    written = load_mission(path)
-    write_with_site_keys(written, guard_keys(dataclasses.replace(cm, mission=written)), path)
+    if any(s.guard_m is not None for s in mission.sites):
+        buffer = BUFFER_M if mission.guard_buffer_m is None else mission.guard_buffer_m
+        plan.guards = sailor.guard_book(plan.points, buffer)
+        plan.guards.keep(mission, plan.leaving_margins()[: len(mission.sites)])
+    return plan
 
 
 def _validate(out: Path, log, quiet: bool, folder: str = "validation"):
@@ -300,6 +299,7 @@ def design(
     for k, new in safer.items():
         why[k] = _made_safe(why[k], m.sites[k].headings_deg, new)
     plan = new_plan(sailor, points, given_lists, given_why=why, given_margins=_margins(m, safer))
+    plan = _guarded(plan, sailor, m)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     say = (lambda s: None) if quiet else log
@@ -376,6 +376,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
     from there: (plan, kept, failed)."""
     from verify.design.mission_file import kept_reasons
     from verify.design.search import new_plan
+    from verify.design.sweep_rounds import where_failures_stay
 
     cost, res = search.focus_on(probe)
     seed = search.judge.campaign.seed
@@ -390,6 +391,24 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         f"{int((~entered).sum())} were never entered; failures in "
         + (", ".join(n for n, f in zip(names, failed, strict=True) if f) or "none")
     )
+    # and open to the sweep's rounds: the kept sites where the audit's sweep fails (its
+    # runs are the plan's alone, no luck: a failure there is the list's, however the
+    # noisy pilot went; the rounds keep a change only if no run of the sweep breaks)
+    opened = np.zeros(len(names), bool)
+    if search.sweep is not None and search.time_left(search.sweep.judge.n):
+        _, s_res = search.sweep.results(probe)
+        opened = where_failures_stay(s_res) & fixed
+        lost = int(np.sum(s_res["outcome"] != "reached"))
+        log(
+            f"repair: the audit's sweep: {lost} of {len(s_res['outcome'])} deterministic runs "
+            "fail"
+            + (
+                "; open to change where they stay: "
+                + ", ".join(n for n, o in zip(names, opened, strict=True) if o)
+                if opened.any()
+                else ""
+            )
+        )
     why = kept_reasons(m.path, names)
     # a failing site whose list can sail onto land from part of its cell gets that heading
     # replaced first, in its place (a boat can end on any heading of its list, and the
@@ -399,7 +418,10 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
         log(f"repair: {names[i]}: {_fmt(given[i])} -> {_fmt(new)}: a heading that can reach land")
         why[i] = _made_safe(why[i], given[i], new)
     start = [safer.get(i, g) for i, g in enumerate(given)]
-    plan = new_plan(sailor, points, start, fixed, given_why=why, given_margins=_margins(m, safer))
+    plan = new_plan(
+        sailor, points, start, fixed & ~opened, given_why=why, given_margins=_margins(m, safer)
+    )
+    plan = _guarded(plan, sailor, m)
     # headings first; splitting only once no heading change helps (Search.run's order)
     return search.run(plan), fixed, failed
 
@@ -428,7 +450,7 @@ def repair(
     given = [list(s.headings_deg) for s in m.sites]
     points = np.array([s.point for s in m.sites], float)
     # which sites are ok, from the training scenarios (never the validation's)
-    probe = new_plan(sailor, points, given, given_margins=_margins(m))
+    probe = _guarded(new_plan(sailor, points, given, given_margins=_margins(m)), sailor, m)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     say = (lambda s: None) if quiet else log

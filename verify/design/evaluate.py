@@ -80,7 +80,7 @@ class Judge:
 
     def run(self, tables, scenarios, controller=None):
         """Outcomes of lanes: ``tables`` is a list of (headings [S, H] rad, counts [S]
-        [, margins [S] m or None]),
+        [, margins [S] m or None [, shore guards: (direction, distance) [S, H] or None]]),
         ``scenarios`` the row of ``cols`` of each lane, ``controller`` an optional list
         of {param: value} per lane. Returns a dict of per-lane arrays (outcome names,
         end_time_s, ideal_time_s, time_in_site [lanes, S]). With an ``executor``, the
@@ -113,14 +113,20 @@ class Judge:
         heads = np.zeros((lanes, len(self.cm.points), width))
         counts = np.zeros((lanes, len(self.cm.points)), np.int32)
         margins = np.full((lanes, len(self.cm.points)), np.nan)  # NaN: the controller's
+        guard = np.zeros((2, *heads.shape))  # direction (rad), distance (m)
+        guard[1] = np.inf  # none
         for k in range(lanes):
-            h, c, *own = tables[min(k, n - 1)]
+            h, c, *rest = tables[min(k, n - 1)]
+            own, shore = (rest + [None, None])[:2]
             heads[k, :, : h.shape[1]], counts[k] = h, c
-            if own and own[0] is not None:
-                margins[k] = own[0]
+            if own is not None:
+                margins[k] = own
+            if shore is not None:
+                guard[:, k, :, : h.shape[1]] = shore
         points = np.broadcast_to(self.cm.points, (lanes, *self.cm.points.shape))
         mg = margins if np.isfinite(margins).any() else None
-        params = params._replace(lookup=make_lookup(points, heads, counts, margins=mg))
+        gd = tuple(guard) if np.isfinite(guard[1]).any() else None
+        params = params._replace(lookup=make_lookup(points, heads, counts, margins=mg, guard=gd))
         if controller is not None:
             cp, over = params.controller, {}
             for name in sorted({k for c in controller for k in c}):
@@ -187,11 +193,13 @@ class Judge:
 
 
 def through_changed(plan, trial, cost, res, run):
-    """(cost, results) of ``trial`` (``plan`` with some sites' lists changed) on the runs
+    """(cost, results) of ``trial`` (``plan`` with some sites' lists changed: another
+    choice, or another list at a choice) on the runs
     of ``plan``'s ``cost`` and ``res``: only the runs that entered a changed site run
     again (``run(who)``: their cost and results), since a boat that never entered a cell
     behaves the same whatever that cell's headings are; the others keep ``plan``'s."""
-    changed = np.nonzero(trial.choice != plan.choice)[0]
+    pairs = zip(plan.lists(), trial.lists(), strict=True)
+    changed = [i for i, (a, b) in enumerate(pairs) if a != b]
     who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]
     cost, out = cost.copy(), {k: np.array(v) for k, v in res.items()}
     if len(who):

@@ -86,6 +86,49 @@ class Guards(Margins):
         return directions, distances
 
 
+class GuardBook:
+    """The shore guards of the lists a design search tries, each computed once: a search
+    of a mission with guards must judge each list with the guards it will be written
+    with (on Brest the guards took the collisions of wide margins away; a list judged
+    without them is another controller). ``guards``: `Guards` of the plan's points."""
+
+    def __init__(self, guards: Guards, buffer_m: float):
+        self.guards, self.buffer_m, self.cm = guards, float(buffer_m), guards.cm
+        self._memo: dict = {}
+
+    @staticmethod
+    def _key(i, headings_deg, margin) -> tuple:
+        return int(i), tuple(float(h) for h in headings_deg), float(margin)
+
+    def of(self, i: int, headings_deg, margin: float):
+        """`Guards.of` site i with this list, held ``margin`` metres past its edge."""
+        key = self._key(i, headings_deg, margin)
+        if key not in self._memo:
+            self._memo[key] = self.guards.of(*key, self.buffer_m)
+        return self._memo[key]
+
+    def keep(self, mission, margins) -> None:
+        """Take the guards written in ``mission`` (whose sites are the first of the book's
+        points; ``margins``: [S] how far past its edge a boat holds each, m) for its own
+        lists: a list the search keeps flies as it did."""
+        for i, s in enumerate(mission.sites):
+            own = (s.guard_deg, s.guard_m)
+            if s.guard_m is None:
+                own = ([0.0] * len(s.headings_deg), [math.inf] * len(s.headings_deg))
+            self._memo[self._key(i, s.headings_deg, margins[i])] = tuple(map(list, own))
+
+    def table(self, lists, margins, width: int):
+        """([S, width] direction, rad math convention; [S, width] distance, m, inf: none)
+        of the lists (compass deg) held by ``margins`` (m), as `model.controller.
+        make_lookup` takes them."""
+        direction, distance = np.zeros((len(lists), width)), np.full((len(lists), width), np.inf)
+        for i, (hs, mg) in enumerate(zip(lists, margins, strict=True)):
+            d, c = self.of(i, hs, mg)
+            direction[i, : len(d)] = bearing_to_math(np.asarray(d, float))
+            distance[i, : len(c)] = c
+        return direction, distance
+
+
 def mission_guards(cm, buffer_m: float = BUFFER_M):
     """The guards (compass deg, m) of every heading of every site of the compiled mission
     ``cm``, each site held by its own margin (else the controller's): two lists of lists,

@@ -27,6 +27,9 @@ class DesignedSite:
     headings_deg: list[float]  # compass bearings, in order
     why: str  # one line for the file
     margin_m: float | None = None  # its own site hysteresis (m); None: the controller's
+    # its shore guards, one per heading (compass deg; m, inf: none); None: none
+    guard_deg: tuple | None = None
+    guard_m: tuple | None = None
 
 
 def compiled(cm, sites: list[DesignedSite], controller=None):
@@ -35,7 +38,15 @@ def compiled(cm, sites: list[DesignedSite], controller=None):
     m = cm.mission
     proj = _projection(m)
     new_sites = tuple(
-        Site(s.name, tuple(s.point), tuple(s.headings_deg), _given(proj, s.point), s.margin_m)
+        Site(
+            s.name,
+            tuple(s.point),
+            tuple(s.headings_deg),
+            _given(proj, s.point),
+            s.margin_m,
+            s.guard_deg,
+            s.guard_m,
+        )
         for s in sites
     )
     mission = dataclasses.replace(
@@ -107,10 +118,13 @@ def _table(name: str, data: dict) -> list[str]:
     return [f"[{name}]", *(f"{k} = {_toml_value(v)}" for k, v in data.items()), ""]
 
 
-def write_mission(path: Path, source: Path, cm, sites, controller: dict, header: list[str]):
+def write_mission(
+    path: Path, source: Path, cm, sites, controller: dict, header: list[str], guard_buffer_m=None
+):
     """Write the designed mission to ``path`` (atomically), copying the land file that the
     ``source`` mission names beside it; ``controller`` holds the mission file's
-    [controller] keys to set; ``header`` the opening comment lines."""
+    [controller] keys to set; ``header`` the opening comment lines; ``guard_buffer_m``:
+    the buffer (m) the sites' guards were computed with ([guards] buffer_m), if any."""
     from verify.atomic import atomic_path
 
     doc = load_toml(source)
@@ -127,6 +141,8 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
     ctrl.update(controller)
     if ctrl:
         lines += _table("controller", ctrl)
+    if guard_buffer_m is not None:
+        lines += _table("guards", {"buffer_m": float(guard_buffer_m)})
     for s in sites:
         given = _given(proj, s.point)
         lines += [
@@ -138,6 +154,9 @@ def write_mission(path: Path, source: Path, cm, sites, controller: dict, header:
         ]
         if s.margin_m is not None:
             lines.append(f"margin_m = {_toml_value(float(s.margin_m))}")
+        if s.guard_m is not None:
+            lines.append(f"guard_deg = {_toml_value([float(d) for d in s.guard_deg])}")
+            lines.append(f"guard_m = {_toml_value([float(c) for c in s.guard_m])}")
         lines.append("")
     path.parent.mkdir(parents=True, exist_ok=True)
     if land is not None:
@@ -190,17 +209,20 @@ def write_with_margins(mission, margins, out: Path) -> None:
     write_with_site_keys(mission, {"margin_m": [float(m) for m in margins]}, out)
 
 
-def write_with_site_keys(mission, values: dict, out: Path) -> None:
+def write_with_site_keys(mission, values: dict, out: Path, head_keys=None) -> None:
     """Write ``mission``'s file to ``out`` (atomically) with each site's keys set to its
     entries of ``values`` ({key: [value per site, in the sites' order; None: the key left
-    out]}), on the lines after its headings; everything else as written (comments too), a
-    land file copied beside ``out`` when ``out`` is in another folder."""
+    out]}), on the lines after its headings, and the keys of ``head_keys`` ({(table,
+    key): value}) set in the tables before the sites; everything else as written
+    (comments too), a land file copied beside ``out`` when ``out`` is in another folder."""
     import re
 
     from verify.atomic import atomic_path
 
     text = mission.path.read_text()
     head, *blocks = text.split("[[sites]]")
+    for (table, key), value in (head_keys or {}).items():
+        head = _with_head_key(head, table, key, value)
     if any(len(blocks) != len(v) for v in values.values()):
         raise ValueError(f"one value of each of {', '.join(values)} per [[sites]] table")
     heads = re.compile(r"(headings_deg\s*=\s*\[[^\]]*\][^\n]*\n?)")
@@ -222,3 +244,27 @@ def write_with_site_keys(mission, values: dict, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
         tmp.write_text(new)
+
+
+def _with_head_key(head: str, table: str, key: str, value) -> str:
+    """The part of a mission file before its sites (``head``) with ``key = value`` in its
+    ``[table]``: replaced where the table has it, else added to the table, else a new
+    table at the end."""
+    import re
+
+    line = f"{key} = {_toml_value(value)}"
+    found = re.search(rf"(?m)^\[{re.escape(table)}\][^\n]*\n", head)
+    if found is None:  # before the comment lines that belong to the first site
+        lines = head.split("\n")
+        at = max(
+            (k for k, t in enumerate(lines) if t.strip() and not t.lstrip().startswith("#")),
+            default=-1,
+        )
+        return "\n".join([*lines[: at + 1], "", f"[{table}]", line, *lines[at + 1 :]])
+    start = found.end()
+    nxt = re.search(r"(?m)^\[", head[start:])
+    end = start + (nxt.start() if nxt else len(head[start:]))
+    body = head[start:end]
+    own = re.compile(rf"(?m)^[ \t]*{re.escape(key)}\s*=.*$")
+    body = own.sub(line, body, 1) if own.search(body) else f"{line}\n{body}"
+    return head[:start] + body + head[end:]

@@ -119,6 +119,9 @@ class Plan:
     # is the input's list: held while no margin_cap is set and the site keeps that list
     # (the margin was chosen for it); None: no site has one
     given_margins: np.ndarray | None = None
+    # `guard.GuardBook` of ``points``: every list judged (and written) with its shore
+    # guards; None: no guards
+    guards: object = None
 
     def lists(self, choice=None):
         c = self.choice if choice is None else choice
@@ -142,9 +145,34 @@ class Plan:
             ]
         )
 
+    def leaving_margins(self, choice=None) -> np.ndarray:
+        """[S] how far past its edge a boat holds each site (m): its own margin, else the
+        controller's."""
+        cm = self.guards.cm if self.guards is not None else self.geometry.cm
+        floor = float(self.controller.get("site_margin", cm.mission.controller.site_margin))
+        own = self.margins(choice)
+        if own is None:
+            return np.full(len(self.points), floor)
+        return np.where(np.isnan(own), floor, own)
+
+    def guard_lists(self, choice=None):
+        """Each site's shore guards (compass deg, m) with the lists of ``choice``, as the
+        mission file's ``guard_deg`` and ``guard_m`` (None: none), or None with no guards."""
+        if self.guards is None:
+            return None
+        held = self.leaving_margins(choice)
+        return [self.guards.of(i, h, held[i]) for i, h in enumerate(self.lists(choice))]
+
     def table(self, choice=None):
-        """(headings [S, H] rad, counts [S], margins [S] m or None) for the engine."""
-        return (*heading_table(self.lists(choice), 4), self.margins(choice))
+        """(headings [S, H] rad, counts [S], margins [S] m or None, shore guards (direction
+        [S, H] rad, distance [S, H] m) or None) for the engine."""
+        heads, counts = heading_table(self.lists(choice), 4)
+        guard = None
+        if self.guards is not None:
+            guard = self.guards.table(
+                self.lists(choice), self.leaving_margins(choice), heads.shape[1]
+            )
+        return heads, counts, self.margins(choice), guard
 
 
 class Sailor:
@@ -173,6 +201,12 @@ class Sailor:
         if self._geometry[0] != key:
             self._geometry = (key, L.Margins(self.cm, points, self.clear))
         return self._geometry[1]
+
+    def guard_book(self, points, buffer_m: float):
+        """A `guard.GuardBook` of ``points`` (shore guards computed with ``buffer_m``)."""
+        from verify.design.guard import GuardBook, Guards
+
+        return GuardBook(Guards(self.cm, points, self.clear), buffer_m)
 
     def route_length(self) -> float:
         """Shore-weighted water distance from the start to the target (m; inf: none)."""
@@ -723,6 +757,8 @@ class Search:
                 trial.given_margins[i] = np.nan
             if trial.margin_cap is not None:  # the cells changed: so do their margins
                 trial.geometry = self.sailor.geometry(points)
+            if trial.guards is not None:  # and the water a boat holds each site in
+                trial.guards = self.sailor.guard_book(points, trial.guards.buffer_m)
             return trial
         return None
 
@@ -774,6 +810,7 @@ def plan_copy(p: Plan) -> Plan:
         p.margin_cap,
         p.geometry,
         None if p.given_margins is None else p.given_margins.copy(),
+        p.guards,
     )
 
 
@@ -793,6 +830,7 @@ def _sites(plan: Plan, names=None):
 
     names = names or site_names(plan)
     margins = plan.margins()
+    guards = plan.guard_lists() or [None] * len(plan.points)
     return [
         DesignedSite(
             names[i],
@@ -800,6 +838,15 @@ def _sites(plan: Plan, names=None):
             plan.lists()[i],
             plan.why[i],
             None if margins is None or not np.isfinite(margins[i]) else float(margins[i]),
+            *_guard_keys(guards[i]),
         )
         for i in range(len(plan.points))
     ]
+
+
+def _guard_keys(guard) -> tuple:
+    """(guard_deg, guard_m) of one site for the mission file, (None, None) where it has
+    no guard that acts (as `guard.guard_keys` writes them)."""
+    if guard is None or not np.isfinite(guard[1]).any():
+        return None, None
+    return tuple(guard[0]), tuple(guard[1])

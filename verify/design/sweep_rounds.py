@@ -70,6 +70,7 @@ class SweepRounds:
     _round_s: float = 0.0  # how long the next round is taken to last (s)
     _pairs_next: bool = False  # the next round tries pairs (the last one kept nothing)
     _base: tuple | None = None  # (plan, cost, results) on every run, for `keeps`
+    _full_s: float = 0.0  # how long the last run of every run took (s)
 
     def _run(self, plan: Plan, jobs, horizon_factor=None):
         """Cost of each lane and the results of jobs [(choice, rows)]: each ``choice`` of
@@ -129,16 +130,12 @@ class SweepRounds:
     def run(self, plan: Plan, deadline: float) -> Plan:
         """The plan with the sweep's best heading changes; a round starts only when one as
         long as the last would end by ``deadline`` (time.monotonic())."""
-        from verify.design.mission_file import compiled
-        from verify.design.search import _sites
 
-        started = t0 = time.monotonic()
-        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)  # the plan's points
-        everyone = np.arange(self.judge.n)
-        cost, res = self._run(plan, [(plan.choice, everyone)])
-        # a round runs a screen and a check, each up to as long as this run (Brest, a
-        # loaded machine: the first run 5 minutes, the first round 10)
-        self._round_s = 2.0 * (time.monotonic() - t0)
+        started = time.monotonic()
+        cost, res = self.results(plan)
+        # a round runs a screen and a check, each up to as long as a run of every run
+        # (Brest, a loaded machine: that run 5 minutes, the first round 10)
+        self._round_s = 2.0 * self._full_s
         self._say(started, cost, res, "the plan as it came")
         tried: dict[tuple, set] = {}  # move's sites -> their options tried
         while time.monotonic() + self._round_s < deadline:
@@ -150,6 +147,26 @@ class SweepRounds:
             self._say(started, cost, res, note)
         self._base = (plan, cost, res)
         return plan
+
+    def results(self, plan: Plan):
+        """(cost, results) of ``plan`` on every run of the sweep: only the runs through
+        the sites whose lists differ from those of the last plan known (`through_changed`),
+        all of them the first time."""
+        from verify.design.mission_file import compiled
+        from verify.design.search import _sites
+
+        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)  # the plan's points
+        if self._base is None or not _same_but_lists(self._base[0], plan):
+            t0 = time.monotonic()
+            cost, res = self._run(plan, [(plan.choice, np.arange(self.judge.n))])
+            self._full_s = time.monotonic() - t0
+        else:
+            known, cost, res = self._base
+            cost, res = through_changed(
+                known, plan, cost, res, lambda who: self._run(plan, [(plan.choice, who)])
+            )
+        self._base = (plan, cost, res)
+        return cost, res
 
     def has_base(self, plan: Plan) -> bool:
         """Whether the sweep's results of ``plan`` are known (`keeps` need not run it)."""
@@ -163,13 +180,8 @@ class SweepRounds:
         rounds changed D39's list for a campaign gain and the audit fell from 853 to 838
         of 864 runs, the north-north-west winds failing again. Only the runs that entered
         a changed site run again (the others cannot change)."""
-        from verify.design.mission_file import compiled
-        from verify.design.search import _sites
-
-        self.judge.cm = compiled(self.judge.cm, _sites(plan), None)
         if not self.has_base(plan):
-            everyone = np.arange(self.judge.n)
-            self._base = (plan, *self._run(plan, [(plan.choice, everyone)]))
+            self.results(plan)
         _, cost, res = self._base
         new_cost, out = through_changed(
             plan, trial, cost, res, lambda who: self._run(trial, [(trial.choice, who)])
@@ -363,6 +375,32 @@ class SweepRounds:
                 out = plan_copy(plan) if out is plan else out
                 out.options[i] = list(plan.options[i]) + extra
         return out
+
+
+def where_failures_stay(res, per_run: int = 2) -> np.ndarray:
+    """[S] bool: the ``per_run`` sites each failed run spent the longest in (a beat that
+    cycles between two cells, a boat that drifts onto the shore of the one it lies in):
+    the sites whose lists a repair opens to change for the sweep."""
+    t = np.asarray(res["time_in_site"], float)
+    out = np.zeros(t.shape[1], bool)
+    for run in np.nonzero(res["outcome"] != "reached")[0]:
+        top = np.argsort(-t[run], kind="stable")[:per_run]
+        out[top[t[run, top] > 0]] = True
+    return out
+
+
+def _same_but_lists(a: Plan, b: Plan) -> bool:
+    """Whether two plans differ at most in their sites' lists (the same points, controller,
+    margin rule and guards), so that a run through none of the sites whose lists differ
+    ends the same under both."""
+    return (
+        a.points.shape == b.points.shape
+        and bool(np.all(a.points == b.points))
+        and a.controller == b.controller
+        and a.margin_cap == b.margin_cap
+        and (a.guards is None) == (b.guards is None)
+        and (a.guards is None or a.guards.buffer_m == b.guards.buffer_m)
+    )
 
 
 def _counts(res) -> tuple[int, int]:

@@ -138,6 +138,9 @@ class Mission:
     # order), "route" (the shortest water route, simplified) or local points (m)
     waypoints: str | tuple = "sites"
     route_clearance_m: float | None = None  # "route": kept this far from land (m)
+    # `[guards] buffer_m`: the buffer the sites' shore guards were computed with (m;
+    # `sailverify mission guards`), so that design and repair make theirs the same way
+    guard_buffer_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -357,6 +360,10 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
             )
         )
 
+    guards_t = doc.table("guards")
+    guard_buffer = guards_t.number("buffer_m", min=0.0, min_open=True)
+    guards_t.done()
+
     boat_t = doc.table("boat")
     boat = BoatParams(
         **{k: boat_t.number(k, getattr(BoatParams(), k), **b) for k, b in BOAT_BOUNDS.items()}
@@ -398,6 +405,7 @@ def load_mission(path, allow_no_sites: bool = False) -> Mission:
         line=line,
         waypoints=waypoints,
         route_clearance_m=route_clearance,
+        guard_buffer_m=guard_buffer,
     )
 
 
