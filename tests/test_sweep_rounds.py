@@ -11,9 +11,40 @@ from tests.campaign_files import one_heading_wrong
 from verify.analysis.audit import head_to_wind, sweep_scenarios
 from verify.design.evaluate import Judge
 from verify.design.search import Sailor, new_plan
-from verify.design.sweep_rounds import SweepRounds
+from verify.design.sweep_rounds import SweepRounds, where_failures_stay
 from verify.engine.campaign import load_campaign
 from verify.missions.mission import compile_mission
+
+
+def _defect_on_a_coarse_sweep(folder):
+    """(site names, plan, judge, sailor): the tiny bay with D22 steering 120 deg instead of
+    40, judged on a coarse sweep of one wind speed."""
+    campaign = load_campaign(one_heading_wrong(folder / "m"))
+    m = campaign.mission
+    cm = compile_mission(m)
+    sailor = Sailor(cm)
+    points = np.array([s.point for s in m.sites], float)
+    plan = new_plan(sailor, points, [list(s.headings_deg) for s in m.sites])
+    sweep, cols = sweep_scenarios(cm, wind_step_deg=20.0, speeds=(0.3,))
+    judge = Judge(cm, sweep, cols)
+    rows = np.nonzero(
+        ~head_to_wind(cols["start_heading_deg"], cols["wind_from_deg"], sailor.no_go_deg)
+    )[0]
+    judge.focus(rows, np.ones(len(rows)))
+    return [s.name for s in m.sites], plan, judge, sailor
+
+
+def test_repair_opens_the_site_where_the_sweeps_failures_stay(tmp_path):
+    # repair keeps the sites its noisy pilot found no failure in, except where the sweep's
+    # failed runs spend the longest: there the seeded defect, and few others
+    names, plan, judge, sailor = _defect_on_a_coarse_sweep(tmp_path)
+    _, res = SweepRounds(judge, sailor=sailor).results(plan)
+    failed = res["outcome"] != "reached"
+    stay = where_failures_stay(plan.points, res)
+    assert failed.sum() >= 3 and stay[names.index("D22")]
+    assert stay.sum() <= min(2 * failed.sum(), len(names) // 4)
+    arrived = {**res, "outcome": np.full(len(failed), "reached")}
+    assert not where_failures_stay(plan.points, arrived).any()
 
 
 # the check in one part (every arrival of the tiny bay among the first runs) and in two
@@ -27,22 +58,9 @@ def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
     monkeypatch.setattr("verify.design.sweep_rounds.PRECHECK_RUNS", precheck)
     if pairs:
         monkeypatch.setattr(SweepRounds, "_single_moves", lambda *a: [])
-    campaign = load_campaign(one_heading_wrong(tmp_path / "m"))  # D22 steers 120, not 40
-    m = campaign.mission
-    cm = compile_mission(m)
-    sailor = Sailor(cm)
-    names = [s.name for s in m.sites]
-    points = np.array([s.point for s in m.sites], float)
-    plan = new_plan(sailor, points, [list(s.headings_deg) for s in m.sites])
-    # a test-sized search: the site with the defect open to change, a coarse sweep of
-    # one wind speed
+    names, plan, judge, sailor = _defect_on_a_coarse_sweep(tmp_path)
+    # a test-sized search: the site with the defect open to change
     plan.fixed = ~np.isin(names, ["D22", "D9"] if pairs else ["D22"])
-    sweep, cols = sweep_scenarios(cm, wind_step_deg=20.0, speeds=(0.3,))
-    judge = Judge(cm, sweep, cols)
-    rows = np.nonzero(
-        ~head_to_wind(cols["start_heading_deg"], cols["wind_from_deg"], sailor.no_go_deg)
-    )[0]
-    judge.focus(rows, np.ones(len(rows)))
     lines = []
     rounds = SweepRounds(judge, log=lines.append, sailor=sailor)
     new = rounds.run(plan, time.monotonic() + 900.0)

@@ -397,7 +397,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
     opened = np.zeros(len(names), bool)
     if search.sweep is not None and search.time_left(search.sweep.judge.n):
         _, s_res = search.sweep.results(probe)
-        opened = where_failures_stay(s_res) & fixed
+        opened = where_failures_stay(points, s_res) & fixed
         lost = int(np.sum(s_res["outcome"] != "reached"))
         log(
             f"repair: the audit's sweep: {lost} of {len(s_res['outcome'])} deterministic runs "

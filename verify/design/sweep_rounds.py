@@ -14,13 +14,13 @@ the target in that wind), which the plan's headings decide and the noise does no
 A round, for the sites most to blame (each failed run's cost shared among the sites it
 visited by its time in each), which first get the lists best in the winds where their
 boats fail: each untried alternative list of a site is run on the failed runs that
-visited it, for `SCREEN_FACTOR` ideal times (the screen: the failures are a few of the
-runs); the best one of each site that makes some of them arrive is then run in full on
-the site's other visitors, the runs that arrived (the check: a change must not break
-them), and on the failed ones the screen left running. A run that never enters a site's
-cell cannot change with its headings, so the two give a change's exact effect on the
-whole sweep. Changes whose boats, before or after, never visit each other's sites are
-kept together (their effects add up); the others wait for the next round.
+visited it, for the sweep's whole horizon (the screen: the failures are a few of the
+runs); the best one of each site that makes some of them arrive is then run on the
+site's other visitors, the runs that arrived (the check: a change must not break them).
+A run that never enters a site's cell cannot change with its headings, so the two give a
+change's exact effect on the whole sweep. Changes whose boats, before or after, never
+visit each other's sites are kept together (their effects add up); the others wait for
+the next round.
 
 After a round that kept nothing the next one moves two lists at once: for the two cells
 (open to change) that a failed run spent the most time in, every pair of alternatives
@@ -45,10 +45,13 @@ from verify.design.evaluate import HARD, through_changed
 from verify.design.search import MIN_GAIN, Plan, plan_copy, site_blame
 
 SCREEN_LANES = 1024  # lanes of one screening batch
-# ideal times a screened run gets (the sweep's own horizon is `SWEEP_HORIZON_FACTOR`): the
-# failed runs are the long ones (a cycle sails to its horizon), and a change is only worth
-# checking where it makes some arrive; the check runs again in full those it left running
-SCREEN_FACTOR = 2.0
+# ideal times a screened run gets; None: the sweep's own (`SWEEP_HORIZON_FACTOR`). Half
+# of it was tried: the failed runs are the long ones (a cycle sails to its horizon), but
+# a beat in light air that a change mends can need more than two ideal times, and a
+# screen cut there costs more than the cycle it replaces (on Brest, D113's lists in the
+# light south-westerlies: every alternative makes the four failed runs arrive within the
+# sweep's horizon, and none was kept with screens of 2)
+SCREEN_FACTOR = None
 # a failed run's cost grows by this times the share of its route it had left (`_cost`)
 PROGRESS_WEIGHT = 0.5
 # arrivals through a site whose check runs first (see `_round`)
@@ -235,16 +238,18 @@ class SweepRounds:
             self._pairs_next = not pairs
             return plan, cost, res, note + ", none better"
         # the check, in full: each move's best change on the other runs through its sites
-        # (those that arrived: it must not break them) and on the failed ones that its
-        # screen left running (an arrival or a collision before the screen's horizon is
-        # the same in full: the runs are deterministic). It runs first what a change may
+        # (those that arrived: it must not break them) and on the failed ones that a
+        # shorter screen left running (an arrival or a collision before the screen's
+        # horizon is the same in full: the runs are deterministic). It runs first what a change may
         # have fixed (the timeouts) and the PRECHECK_RUNS arrivals that spent the longest
         # in its sites (those its headings steer longest: the likeliest to break); a change
         # whose damage there already outweighs its gain is dropped without running the
         # rest (on Brest most of a round's time was the check of changes it then dropped)
         stands, first, later = {}, [], []
         for key, (_, _, choice, screened, f_cost, f_res) in best.items():
-            keep = f_res["outcome"] != "timeout"  # the screen's results that stand
+            keep = np.full(len(screened), True)  # the screen's results that stand
+            if SCREEN_FACTOR is not None:
+                keep = f_res["outcome"] != "timeout"
             stands[key] = (screened[keep], f_cost[keep], _part(f_res, keep))
             sites = list(key)
             arrived = np.nonzero(visited[:, sites].any(axis=1) & ~failed)[0]
@@ -377,15 +382,21 @@ class SweepRounds:
         return out
 
 
-def where_failures_stay(res, per_run: int = 2) -> np.ndarray:
-    """[S] bool: the ``per_run`` sites each failed run spent the longest in (a beat that
-    cycles between two cells, a boat that drifts onto the shore of the one it lies in):
-    the sites whose lists a repair opens to change for the sweep."""
+def where_failures_stay(points, res, per_run: int = 2) -> np.ndarray:
+    """[S] bool: the ``per_run`` sites (of ``points``, m) each failed run spent the
+    longest in (a beat that cycles between two cells, a boat that drifts onto the shore
+    of the one it lies in), and the site where each lost run ended (a heading that takes
+    a boat onto the land in a minute): the sites whose lists a repair opens to change for
+    the sweep."""
+    from verify.missions.mission import nearest_site
+
     t = np.asarray(res["time_in_site"], float)
     out = np.zeros(t.shape[1], bool)
     for run in np.nonzero(res["outcome"] != "reached")[0]:
         top = np.argsort(-t[run], kind="stable")[:per_run]
         out[top[t[run, top] > 0]] = True
+    lost = np.isin(res["outcome"], HARD)
+    out[nearest_site(points, res["end_x_m"][lost], res["end_y_m"][lost])] = True
     return out
 
 
