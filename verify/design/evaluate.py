@@ -194,10 +194,10 @@ class Judge:
 
 def through_changed(plan, trial, cost, res, run):
     """(cost, results) of ``trial`` (``plan`` with some sites' lists changed: another
-    choice, or another list at a choice) on the runs
-    of ``plan``'s ``cost`` and ``res``: only the runs that entered a changed site run
-    again (``run(who)``: their cost and results), since a boat that never entered a cell
-    behaves the same whatever that cell's headings are; the others keep ``plan``'s."""
+    choice, or another list at a choice) on the runs of ``plan``'s ``cost`` and ``res``:
+    only the runs that entered a changed site run again (``run(who)``: their cost and
+    results), since a boat that never entered a cell behaves the same whatever that
+    cell's headings are; the others keep ``plan``'s."""
     pairs = zip(plan.lists(), trial.lists(), strict=True)
     changed = [i for i, (a, b) in enumerate(pairs) if a != b]
     who = np.nonzero(np.any(res["time_in_site"][:, changed] > 0, axis=1))[0]

@@ -133,7 +133,6 @@ class SweepRounds:
     def run(self, plan: Plan, deadline: float) -> Plan:
         """The plan with the sweep's best heading changes; a round starts only when one as
         long as the last would end by ``deadline`` (time.monotonic())."""
-
         started = time.monotonic()
         cost, res = self.results(plan)
         # a round runs a screen and a check, each up to as long as a run of every run
@@ -240,11 +239,12 @@ class SweepRounds:
         # the check, in full: each move's best change on the other runs through its sites
         # (those that arrived: it must not break them) and on the failed ones that a
         # shorter screen left running (an arrival or a collision before the screen's
-        # horizon is the same in full: the runs are deterministic). It runs first what a change may
-        # have fixed (the timeouts) and the PRECHECK_RUNS arrivals that spent the longest
-        # in its sites (those its headings steer longest: the likeliest to break); a change
-        # whose damage there already outweighs its gain is dropped without running the
-        # rest (on Brest most of a round's time was the check of changes it then dropped)
+        # horizon is the same in full: the runs are deterministic). It runs first what a
+        # change may have fixed (the timeouts) and the PRECHECK_RUNS arrivals that spent
+        # the longest in its sites (those its headings steer longest: the likeliest to
+        # break); a change whose damage there already outweighs its gain is dropped
+        # without running the rest (on Brest most of a round's time was the check of
+        # changes it then dropped)
         stands, first, later = {}, [], []
         for key, (_, _, choice, screened, f_cost, f_res) in best.items():
             keep = np.full(len(screened), True)  # the screen's results that stand
