@@ -17,7 +17,7 @@ from tests.campaign_files import tiny_campaign
 from tests.clirun import run_cli
 from verify.missions.mission import load_mission
 
-BUDGET = "4"  # minutes
+BUDGET = "2.5"  # minutes
 # design's search, cut by its budget before it has tried every controller setting, can
 # miss the gate (a clean-clone CI beside other work, 4 minutes: 81 % arrival after 3.4
 # minutes of search, under the gate's 80 % lower bound); with room it stops when nothing
