@@ -180,12 +180,12 @@ def mission_guards(mission_file: Path, out: Path, buffer_m: float | None):
     import numpy as np
 
     from verify.analysis.audit import no_go_deg
-    from verify.design.guard import BUFFER_M, cornered, guard_keys
+    from verify.design.guard import buffer_of, cornered, guard_keys
     from verify.design.mission_file import write_with_site_keys
 
     cm = _compiled(mission_file)
     if buffer_m is None:
-        buffer_m = cm.mission.guard_buffer_m or BUFFER_M
+        buffer_m = buffer_of(cm.mission)
     keys = guard_keys(cm, buffer_m)
     write_with_site_keys(cm.mission, keys, out, {("guards", "buffer_m"): float(buffer_m)})
     guarded = sum(int(np.isfinite(c).sum()) for c in keys["guard_m"] if c is not None)

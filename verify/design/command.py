@@ -183,11 +183,10 @@ def _guarded(plan, sailor, mission):
     guards hold only for the list and margin they were made for, so each list the search
     tries gets its own (computed with the mission's [guards] buffer_m;
     `verify.design.guard`), and the mission's own lists keep the guards written for them."""
-    from verify.design.guard import BUFFER_M
+    from verify.design.guard import buffer_of
 
     if any(s.guard_m is not None for s in mission.sites):
-        buffer = BUFFER_M if mission.guard_buffer_m is None else mission.guard_buffer_m
-        plan.guards = sailor.guard_book(plan.points, buffer)
+        plan.guards = sailor.guard_book(plan.points, buffer_of(mission))
         plan.guards.keep(mission, plan.leaving_margins()[: len(mission.sites)])
     return plan
 

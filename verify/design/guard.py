@@ -183,9 +183,19 @@ def cornered(cm, guard_deg, guard_m, no_go_deg: float, wind_step_deg: float = 5.
 def guard_keys(cm, buffer_m: float = BUFFER_M) -> dict:
     """The mission file's ``guard_deg`` and ``guard_m`` of every site of ``cm`` (None for
     a site none of whose headings needs a guard), for `mission_file.write_with_site_keys`."""
-    dd, cc = mission_guards(cm, buffer_m)
-    some = [bool(np.isfinite(c).any()) for c in cc]
-    return {
-        "guard_deg": [d if s else None for d, s in zip(dd, some, strict=True)],
-        "guard_m": [c if s else None for c, s in zip(cc, some, strict=True)],
-    }
+    keys = [site_guard_keys(d, c) for d, c in zip(*mission_guards(cm, buffer_m), strict=True)]
+    return {"guard_deg": [d for d, _ in keys], "guard_m": [c for _, c in keys]}
+
+
+def site_guard_keys(guard_deg, guard_m) -> tuple:
+    """One site's (guard_deg, guard_m) as the mission file writes them: (None, None) where
+    no heading's guard acts (every distance inf)."""
+    if not np.isfinite(guard_m).any():
+        return None, None
+    return guard_deg, guard_m
+
+
+def buffer_of(mission) -> float:
+    """The buffer (m) a mission's guards are computed with: its [guards] buffer_m, else
+    `BUFFER_M`."""
+    return BUFFER_M if mission.guard_buffer_m is None else mission.guard_buffer_m

@@ -826,6 +826,7 @@ def site_names(plan: Plan, given_names=None) -> list[str]:
 
 
 def _sites(plan: Plan, names=None):
+    from verify.design.guard import site_guard_keys
     from verify.design.mission_file import DesignedSite
 
     names = names or site_names(plan)
@@ -838,15 +839,7 @@ def _sites(plan: Plan, names=None):
             plan.lists()[i],
             plan.why[i],
             None if margins is None or not np.isfinite(margins[i]) else float(margins[i]),
-            *_guard_keys(guards[i]),
+            *(None, None) if guards[i] is None else site_guard_keys(*map(tuple, guards[i])),
         )
         for i in range(len(plan.points))
     ]
-
-
-def _guard_keys(guard) -> tuple:
-    """(guard_deg, guard_m) of one site for the mission file, (None, None) where it has
-    no guard that acts (as `guard.guard_keys` writes them)."""
-    if guard is None or not np.isfinite(guard[1]).any():
-        return None, None
-    return tuple(guard[0]), tuple(guard[1])
