@@ -85,6 +85,27 @@ class Guards(Margins):
             distances.append(float(np.floor(c[k])))
         return directions, distances
 
+    def cornered_share(self, i, headings_deg, guards, margin: float, no_go_deg, winds_deg):
+        """[W] the share of the water where a boat holds site i (``margin`` m past its
+        edge) that its list (compass deg) with ``guards`` ((compass deg, m) per heading)
+        leaves cornered in each wind (FROM, compass deg): no heading both sailable and
+        within its guard there (`cornered`)."""
+        hs = np.asarray(headings_deg, float)
+        direction, distance = (np.asarray(v, float) for v in guards)
+        hx, hy = self.held_nodes(i, margin)
+        th = bearing_to_math(direction)
+        along = (hx - self.points[i, 0])[None, :] * np.cos(th)[:, None]
+        along = along + (hy - self.points[i, 1])[None, :] * np.sin(th)[:, None]
+        free = np.isinf(distance)[:, None] | (along <= distance[:, None])  # [H, nodes]
+        off = np.abs(bearing_offset(hs[None, :], np.asarray(winds_deg, float)[:, None]))
+        sailable = off > no_go_deg + STEERING_ERROR_DEG  # [winds, H]
+        # where some heading is within its guard, in winds where some heading is sailable
+        # (the water past every guard, and the winds none of the list can sail, are
+        # another flaw, which the controller meets without guards)
+        stuck = ~(sailable[:, :, None] & free[None, :, :]).any(axis=1)  # [winds, nodes]
+        stuck &= sailable.any(axis=1)[:, None] & free.any(axis=0)[None, :]
+        return stuck.mean(axis=1) if stuck.shape[1] else np.zeros(len(off))
+
 
 class GuardBook:
     """The shore guards of the lists a design search tries, each computed once: a search
@@ -160,21 +181,8 @@ def cornered(cm, guard_deg, guard_m, no_go_deg: float, wind_step_deg: float = 5.
     for i, site in enumerate(cm.mission.sites):
         if guard_m[i] is None:
             continue
-        hs = np.asarray(site.headings_deg, float)
-        far = np.isinf(np.asarray(guard_m[i], float))
-        hx, hy = g.held_nodes(i, float(margins[i]))
-        th = bearing_to_math(np.asarray(guard_deg[i], float))
-        along = (hx - g.points[i, 0])[None, :] * np.cos(th)[:, None]
-        along = along + (hy - g.points[i, 1])[None, :] * np.sin(th)[:, None]
-        free = far[:, None] | (along <= np.asarray(guard_m[i], float)[:, None])  # [H, nodes]
-        off = np.abs(bearing_offset(hs[None, :], winds[:, None]))
-        sailable = off > no_go_deg + STEERING_ERROR_DEG  # [winds, H]
-        # where some heading is within its guard, in winds where some heading is sailable
-        # (the water past every guard, and the winds none of the list can sail, are
-        # another flaw, which the controller meets without guards)
-        stuck = ~(sailable[:, :, None] & free[None, :, :]).any(axis=1)  # [winds, nodes]
-        stuck &= sailable.any(axis=1)[:, None] & free.any(axis=0)[None, :]
-        share = stuck.mean(axis=1) if stuck.shape[1] else np.zeros(len(winds))
+        guards = (guard_deg[i], guard_m[i])
+        share = g.cornered_share(i, site.headings_deg, guards, float(margins[i]), no_go_deg, winds)
         if share.any():
             out[site.name] = (wind_ranges(winds.tolist(), share > 0), float(share.max()))
     return dict(sorted(out.items(), key=lambda kv: -kv[1][1]))
