@@ -2,16 +2,17 @@
 guards it would be written with (how D38's list of the Brest mission was chosen on
 2026-12-24, docs/design.md "A site cornered by its guards").
 
-    .venv/bin/python benchmarks/try_lists.py CAMPAIGN SITE LIST [LIST ...]
+    .venv/bin/python benchmarks/try_lists.py CAMPAIGN SITE [LIST ...] [--options N]
         [--seed S] [--scenarios N] (--ids 754,... | --winds 235-305) [--sweep 195-345]
 
 LIST is compass headings joined by '/', e.g. 250/220/330; the site's own list comes
-first. For each list it prints its guards, the winds and the largest share of the site's
-water it leaves cornered (`verify.design.guard.cornered`), the outcomes of the campaign's
-scenarios chosen (ids of the campaign drawn with seed S: those ids, or those of its first
-N whose wind comes from the range) and, with --sweep, of the audit's deterministic sweep
-runs in that range of wind directions (the head-to-wind starts left out, as the audit
-excuses them). Nothing is written.
+first, and --options N adds the N lists the design's search offers for the winds of the
+scenarios chosen (`Sailor.options_for`). For each list it prints its guards, the winds
+and the largest share of the site's water it leaves cornered (`verify.design.guard.
+cornered`), the outcomes of the campaign's scenarios chosen (ids of the campaign drawn
+with seed S: those ids, or those of its first N whose wind comes from the range) and,
+with --sweep, of the audit's deterministic sweep runs in that range of wind directions
+(the head-to-wind starts left out, as the audit excuses them). Nothing is written.
 """
 
 from __future__ import annotations
@@ -65,13 +66,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("campaign")
     ap.add_argument("site")
-    ap.add_argument("lists", nargs="+", help="compass headings joined by '/'")
+    ap.add_argument("lists", nargs="*", help="compass headings joined by '/'")
     ap.add_argument("--seed", type=int, default=None, help="default: the campaign's")
     ap.add_argument("--scenarios", type=int, default=1024)
     pick = ap.add_mutually_exclusive_group(required=True)
     pick.add_argument("--ids", help="scenario ids, comma-separated")
     pick.add_argument("--winds", help="FROM range, compass deg: LO-HI")
     ap.add_argument("--sweep", help="also the sweep's runs of winds from LO-HI")
+    ap.add_argument(
+        "--options", type=int, default=0, help="also the N lists the design offers for those winds"
+    )
     a = ap.parse_args()
     t0 = time.monotonic()
     campaign = load_campaign(a.campaign)
@@ -85,8 +89,17 @@ def main() -> None:
     points = np.array([s.point for s in m.sites], float)
     lists = [list(s.headings_deg) for s in m.sites]
     plan = _guarded(new_plan(sailor, points, lists, given_margins=_margins(m)), sailor, m)
+    cols = sample_columns(campaign, np.arange(a.scenarios))
+    if a.ids:
+        rows = np.array([int(x) for x in a.ids.split(",")])
+    else:
+        rows = np.nonzero(_in_range(cols["wind_from_deg"], a.winds))[0]
     tried = [[float(h) for h in spec.split("/")] for spec in a.lists]
-    plan.options[i] = [lists[i]] + [t for t in tried if t != lists[i]]
+    if a.options:
+        tried += sailor.options_for(points, i, cols["wind_from_deg"][rows], n=a.options)
+    plan.options[i] = [lists[i]] + [
+        t for k, t in enumerate(tried) if t not in tried[:k] + [lists[i]]
+    ]
     plan.choice[i] = 0
     if plan.guards is None:
         print("the mission has no shore guards: the lists are judged without them")
@@ -98,11 +111,6 @@ def main() -> None:
             share = plan.guards.guards.cornered_share(i, hs, guards, margin, no_go_deg(cm), winds)
             where = wind_ranges(winds.tolist(), share > 0) if share.any() else "none"
             print(f"{hs}: guards {guards}; cornered {100 * share.max():.1f} % in winds {where}")
-    cols = sample_columns(campaign, np.arange(a.scenarios))
-    if a.ids:
-        rows = np.array([int(x) for x in a.ids.split(",")])
-    else:
-        rows = np.nonzero(_in_range(cols["wind_from_deg"], a.winds))[0]
     _outcomes(Judge(cm, campaign, cols), plan, i, rows, f"campaign, seed {campaign.seed}", cols)
     if a.sweep:
         sweep, scols = sweep_scenarios(cm, speeds=sweep_speeds(campaign)[0])
