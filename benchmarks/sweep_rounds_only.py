@@ -16,9 +16,9 @@ import time
 import numpy as np
 
 from verify.analysis.audit import head_to_wind, sweep_scenarios, sweep_speeds
-from verify.design.command import _guarded, _margins
+from verify.design.command import plan_of
 from verify.design.evaluate import Judge
-from verify.design.search import Sailor, new_plan
+from verify.design.search import Sailor
 from verify.design.sweep_rounds import SweepRounds
 from verify.engine.campaign import load_campaign
 from verify.missions.mission import compile_mission
@@ -35,9 +35,7 @@ def main() -> None:
     cm = compile_mission(m)
     sailor = Sailor(cm)
     names = [s.name for s in m.sites]
-    points = np.array([s.point for s in m.sites], float)
-    lists = [list(s.headings_deg) for s in m.sites]
-    plan = _guarded(new_plan(sailor, points, lists, given_margins=_margins(m)), sailor, m)
+    plan = plan_of(sailor, m)
     plan.fixed = ~np.isin(names, a.sites.split(","))
     sweep, cols = sweep_scenarios(cm, speeds=sweep_speeds(campaign)[0])
     judge = Judge(cm, sweep, cols)

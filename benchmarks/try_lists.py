@@ -30,9 +30,9 @@ from verify.analysis.audit import (
     sweep_speeds,
     wind_ranges,
 )
-from verify.design.command import _guarded, _margins
+from verify.design.command import plan_of
 from verify.design.evaluate import Judge
-from verify.design.search import Sailor, new_plan
+from verify.design.search import Sailor
 from verify.engine.campaign import load_campaign, sample_columns
 from verify.missions.mission import compile_mission
 
@@ -86,9 +86,8 @@ def main() -> None:
     sailor = Sailor(cm)
     names = [s.name for s in m.sites]
     i = names.index(a.site)
-    points = np.array([s.point for s in m.sites], float)
-    lists = [list(s.headings_deg) for s in m.sites]
-    plan = _guarded(new_plan(sailor, points, lists, given_margins=_margins(m)), sailor, m)
+    plan = plan_of(sailor, m)
+    own = plan.lists()[i]
     cols = sample_columns(campaign, np.arange(a.scenarios))
     if a.ids:
         rows = np.array([int(x) for x in a.ids.split(",")])
@@ -96,10 +95,8 @@ def main() -> None:
         rows = np.nonzero(_in_range(cols["wind_from_deg"], a.winds))[0]
     tried = [[float(h) for h in spec.split("/")] for spec in a.lists]
     if a.options:
-        tried += sailor.options_for(points, i, cols["wind_from_deg"][rows], n=a.options)
-    plan.options[i] = [lists[i]] + [
-        t for k, t in enumerate(tried) if t not in tried[:k] + [lists[i]]
-    ]
+        tried += sailor.options_for(plan.points, i, cols["wind_from_deg"][rows], n=a.options)
+    plan.options[i] = [own] + [t for k, t in enumerate(tried) if t not in tried[:k] + [own]]
     plan.choice[i] = 0
     if plan.guards is None:
         print("the mission has no shore guards: the lists are judged without them")

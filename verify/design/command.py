@@ -191,6 +191,17 @@ def _guarded(plan, sailor, mission):
     return plan
 
 
+def plan_of(sailor, mission):
+    """``mission``'s own sites and lists as a `search.Plan`, with their margins and shore
+    guards (`_guarded`): the mission as it flies, for a search to start from or to judge."""
+    from verify.design.search import new_plan
+
+    points = np.array([s.point for s in mission.sites], float)
+    lists = [list(s.headings_deg) for s in mission.sites]
+    plan = new_plan(sailor, points, lists, given_margins=_margins(mission))
+    return _guarded(plan, sailor, mission)
+
+
 def _validate(out: Path, log, quiet: bool, folder: str = "validation"):
     """Run the written campaign (its own seed) into out/folder, report, gate."""
     from verify.analysis.gate import gate
@@ -437,7 +448,7 @@ def repair(
 ):
     """`sailverify repair`: returns (exit code, design.json as a dict); ``cluster`` as
     for `design`."""
-    from verify.design.search import Search, new_plan
+    from verify.design.search import Search
 
     t0 = time.monotonic()
     campaign, search_seed, out = _check_inputs(campaign_path, out, budget_minutes, seed, force)
@@ -449,7 +460,7 @@ def repair(
     given = [list(s.headings_deg) for s in m.sites]
     points = np.array([s.point for s in m.sites], float)
     # which sites are ok, from the training scenarios (never the validation's)
-    probe = _guarded(new_plan(sailor, points, given, given_margins=_margins(m)), sailor, m)
+    probe = plan_of(sailor, m)
     judge = _on(_judge(cm, campaign, search_seed, TRAINING_SCENARIOS), cluster)
     deadline = t0 + 60.0 * budget_minutes
     say = (lambda s: None) if quiet else log
