@@ -109,6 +109,12 @@ def test_repair_fixes_a_seeded_defect(tmp_path, capsys):
     changed = {ch["site"]: ch["change"] for ch in report["changes"]}
     assert changed["D22"].startswith("headings [180, 160, 200] ->")
     assert "D22: headings" in err  # printed site by site
+    # the other sites whose figures did not move are one line of counts, not a line each
+    assert "other sites unchanged, their verdicts as before (" in err
+    for line in err.splitlines():
+        if ": unchanged; failures " in line:
+            was, now = line.split("failures ", 1)[1].split(" after")[0].split(" before, ")
+            assert was != now, line
     # its headings into the rock were replaced before the search (safe ones in their place)
     assert "repair: D22: [180, 160, 200] -> " in err and "a heading that can reach land" in err
     # the sites that were fine are kept as they were

@@ -498,7 +498,7 @@ def repair(
     gate(before)
     result, _ = _validate(out, log, quiet)
     rates_before, rates_after = _site_rates(before), _site_rates(out / "validation")
-    changes = []
+    changes, same = [], {}
     for i, name in enumerate(all_names):
         old = given[i] if i < len(given) else None
         new = plan.lists()[i]
@@ -518,11 +518,22 @@ def repair(
                 "verdict_after": a[2] if a else None,
             }
         )
-        if what != "unchanged" or (b and b[2] != "ok"):
-            log(
-                f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
-                f" ({b[2] if b else 'new'} -> {a[2] if a else '?'})"
-            )
+        # an unchanged site ok before and after, or with the same figures, says nothing
+        # about the repair (on Brest, 139 such lines buried the changes): counted, not listed
+        if what == "unchanged" and (b == a or (b and a and b[2] == a[2] == "ok")):
+            verdict = b[2] if b else "not in the report"
+            same[verdict] = same.get(verdict, 0) + 1
+            continue
+        log(
+            f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
+            f" ({b[2] if b else 'new'} -> {a[2] if a else '?'})"
+        )
+    if same:
+        log(
+            f"  {sum(same.values())} other sites unchanged, their verdicts as before ("
+            + ", ".join(f"{n} {v}" for v, n in sorted(same.items()))
+            + ")"
+        )
     report = _report_head("repair", campaign, search_seed, budget_minutes, spent, judge, search)
     report.update(sites=len(plan.points), controller=_controller_of(plan))
     report.update(
