@@ -519,7 +519,8 @@ def repair(
             }
         )
         # an unchanged site ok before and after, or with the same figures, says nothing
-        # about the repair (on Brest, 139 such lines buried the changes): counted, not listed
+        # about the repair (one of the shipped Brest mission printed 99 such lines):
+        # counted, not listed
         if what == "unchanged" and (b == a or (b and a and b[2] == a[2] == "ok")):
             verdict = b[2] if b else "not in the report"
             same[verdict] = same.get(verdict, 0) + 1
