@@ -61,8 +61,9 @@ CONTROLLER_TRIES = (
     {"site_margin": 40.0},
     # out of irons by bearing away with the sheet flat, no memory of the wind after it
     # (on the Solent's designed mission, its head and beam winds: 256 scenarios, 70 -> 95
-    # arrivals, 2 -> 1 collisions; 600 s there: 84 and 19; in the lake's light air it costs
-    # collisions, 0.1 -> 7.0 %): second batch, on top of the sheet minimum the first keeps
+    # arrivals, 2 -> 1 collisions; 600 s with a 30 deg spread: 84 and 19; in the lake's
+    # light air it costs collisions, 0.1 -> 7.0 %): second batch, on top of the sheet
+    # minimum the first keeps
     {"irons_memory": 1.0},
     # every site its own margin (m), the widest its headings allow up to this: a beat
     # tacks where it crosses a cell's edge (wide in open water: tacks far apart), and
