@@ -13,6 +13,7 @@ import dataclasses
 import json
 import math
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -498,7 +499,7 @@ def repair(
     gate(before)
     result, _ = _validate(out, log, quiet)
     rates_before, rates_after = _site_rates(before), _site_rates(out / "validation")
-    changes, same = [], {}
+    changes, same = [], Counter()
     for i, name in enumerate(all_names):
         old = given[i] if i < len(given) else None
         new = plan.lists()[i]
@@ -522,8 +523,7 @@ def repair(
         # about the repair (one of the shipped Brest mission printed 99 such lines):
         # counted, not listed
         if what == "unchanged" and (b == a or (b and a and b[2] == a[2] == "ok")):
-            verdict = b[2] if b else "not in the report"
-            same[verdict] = same.get(verdict, 0) + 1
+            same[b[2] if b else "not in the report"] += 1
             continue
         log(
             f"  {name}: {what}; failures {_rate_text(b)} before, {_rate_text(a)} after"
@@ -531,7 +531,7 @@ def repair(
         )
     if same:
         log(
-            f"  {sum(same.values())} other sites unchanged, their verdicts as before ("
+            f"  {same.total()} other sites unchanged, their verdicts as before ("
             + ", ".join(f"{n} {v}" for v, n in sorted(same.items()))
             + ")"
         )
