@@ -471,6 +471,26 @@ def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkey
     assert judge.batches == 2
 
 
+def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monkeypatch):
+    """With more tries than the budget holds, the controller's round starts no batch past
+    ``controller_share`` of it (a 15-minute design of a 145-site coast once spent all of
+    it on four batches of controller tries and never judged a heading)."""
+    import time
+
+    from verify.design.search import MAX_LANES
+
+    per_batch = MAX_LANES // _FakeJudge.n
+    tries = tuple({"rudder_gain": 1.0 + k / 100} for k in range(40 * per_batch))
+    judge = _FakeJudge(lambda c: 1.0, delay=0.2)
+    plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=4.0)
+    t0 = time.monotonic()
+    search._controller_round(plan)
+    # batches of 0.2 s: the last one starts before 2 s and ends by 2.2 s (11 at most;
+    # without the share, 19 until the deadline)
+    assert time.monotonic() - t0 < 0.55 * 4.0 + 0.1
+    assert 8 <= judge.batches <= 11
+
+
 def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypatch):
     """The pilot (512 scenarios) only serves the heading rounds after it: started with
     less time left than the last round took, it carried the search past its budget (a
@@ -538,6 +558,54 @@ def test_the_first_heading_round_is_judged_by_the_runs_it_will_make(monkeypatch)
         t0 = time.monotonic()
         search.run(plan)
         assert len(made) == rounds
+        assert time.monotonic() - t0 < budget_s
+
+
+def test_the_first_heading_round_counts_its_slow_sample_and_the_sweeps_check(monkeypatch):
+    """The heading rounds train on the pilot's failures, which run to their horizon, and
+    a change is then checked on the deterministic sweep: reckoned at the pilot's pace
+    alone, the first round of a 15-minute Solent design started with 2.7 minutes left and
+    ended 3.6 late. A round that takes twice the pilot's pace and a sweep's run on top
+    is started only where all of it fits."""
+    import time
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from verify.design.search import MAX_LANES
+
+    pace, sweep_s = 0.1 / _FakeJudge.n, 0.3  # s a pilot run; s the sweep's check
+    runs = MAX_LANES + 2 * _FakeJudge.n  # the round's runs (no held-out scenarios)
+    round_s = 2 * pace * runs + sweep_s  # 1.64 s; at the pilot's pace alone, 0.67 s
+    for budget_s, rounds in ((1.2, 0), (2.5, 1)):
+        judge = _FakeJudge(lambda c: 1.0)
+        plan, search = _one_site_search(monkeypatch, (), judge, budget_s=budget_s)
+        search.tune_controller = False
+        search.sweep = SimpleNamespace(
+            full_s=sweep_s, judge=SimpleNamespace(n=4), rounds=[], run=lambda p, deadline: p
+        )
+        search.pilot = 512
+        made = []
+
+        def pilot(p, judge=judge, search=search):
+            time.sleep(pace * judge.n)
+            judge.evaluations += judge.n
+            search._first_pace = 2.0  # what `focus_on` finds from the end times
+            return np.ones(judge.n), {}
+
+        def heading_round(p, c, r, t, judge=judge, made=made):
+            time.sleep(round_s)
+            judge.evaluations += runs
+            made.append(runs)
+            return p, c, r, False
+
+        monkeypatch.setattr(search, "focus_on", pilot)
+        monkeypatch.setattr(search, "training_part", lambda res: (np.ones(_FakeJudge.n), res))
+        monkeypatch.setattr(search, "_heading_round", heading_round)
+        monkeypatch.setattr(search, "_split", lambda p, c, r: None)
+        t0 = time.monotonic()
+        search.run(plan)
+        assert len(made) == rounds, budget_s
         assert time.monotonic() - t0 < budget_s
 
 

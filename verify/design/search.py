@@ -21,7 +21,8 @@ Before the heading rounds, once, a few settings of the sail's trim range, the co
 check, the rudder and the site margins (each site's own: the widest its headings allow,
 `verify.design.layout.Margins`, up to a cap) are tried on every training scenario
 (``CONTROLLER_TRIES``: on the paper's model they change the failures more than any one
-site does), several side by side in one batch; then, for a share of the time left, heading
+site does), several side by side in one batch, until they are all tried or
+``controller_share`` of the budget has passed; then, for a share of the time left, heading
 rounds on the audit's deterministic sweep (``sweep``, `verify.design.sweep_rounds`).
 After them, a
 site whose failures no alternative list removes is split: a new site goes where its
@@ -355,6 +356,10 @@ class Search:
     # after the controller's and before the others, for this share of the time left
     sweep: object = None
     sweep_share: float = 0.5
+    # the controller's round starts no batch after its first past this share of the
+    # budget: on a 145-site coast it never ran out of tries, spent the whole budget
+    # (a batch of five tries is three minutes there), and left the headings unjudged
+    controller_share: float = 0.5
     _n_train: int | None = None  # after `focus_on`, the judge's first rows train
     _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
     _held: tuple | None = None  # (plan, cost, results) on the held-out rows
@@ -363,6 +368,10 @@ class Search:
     last_round_s: float = 0.0  # how long the last round (or controller try) took (s)
     last_round_runs: int = 0  # and how many scenario runs it made
     _heading_runs: int = 0  # scenario runs of the last heading round that ran any
+    # how much longer the training and held-out scenarios run than the pilot's on
+    # average (its end times; at least 1): the sample is mostly the pilot's failures,
+    # which run to their horizon
+    _first_pace: float = 1.0
 
     def evaluate(self, plan: Plan):
         """(cost [n], per-lane results) of ``plan`` on every training scenario."""
@@ -430,10 +439,20 @@ class Search:
         """Scenario runs the next heading round may make: as many as the last one, or,
         before any, a batch of alternatives, two trials on the training scenarios and the
         held-out check (judged by no estimate, the first round of a 4-minute repair of an
-        unseen coast started with 1.6 minutes left, made 896 runs and ended 1.2 late)."""
+        unseen coast started with 1.6 minutes left, made 896 runs and ended 1.2 late),
+        each as long as the sample's runs are against the pilot's (`_first_pace`), and
+        the sweep's check of the change, which can run every sweep run again, counted as
+        that many runs of the last round (a 15-minute design of the Solent started its
+        first heading round with 2.7 minutes left, reckoned at 896 runs of the pilot's
+        pace, 140 s: its 896 runs took 300 s, the sweep's check 140 more, and the search
+        ended 3.6 minutes late)."""
         if self._heading_runs:
             return self._heading_runs
-        return MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
+        runs = MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
+        runs *= self._first_pace
+        if self.sweep is not None and self.last_round_s > 0:
+            runs += self.sweep.full_s * self.last_round_runs / self.last_round_s
+        return int(math.ceil(runs))
 
     def run(self, plan: Plan) -> Plan:
         """The best plan evaluated (on every training scenario): a split is kept for the
@@ -497,7 +516,10 @@ class Search:
         rows, weights = focused_rows(failed, self.focused_size, rng)
         rest = np.setdiff1d(np.arange(self.pilot), rows)
         held, held_w = focused_rows(failed[rest], self.holdout_size, rng)
-        judge.focus(np.concatenate([rows, rest[held]]), np.concatenate([weights, held_w]))
+        chosen = np.concatenate([rows, rest[held]])
+        judge.focus(chosen, np.concatenate([weights, held_w]))
+        end = np.asarray(res["end_time_s"], float)
+        self._first_pace = max(1.0, float(end[chosen].mean() / max(end.mean(), 1e-9)))
         self._pilot_rows, self._n_train = rows, len(rows)
         self._say(
             "pilot",
@@ -668,7 +690,8 @@ class Search:
         per_batch = max(1, MAX_LANES // self.judge.n)
         queue = list(CONTROLLER_TRIES)
         best, out = plan, None
-        while queue and (out is None or self.time_left()):
+        until = self.started + self.controller_share * (self.deadline - self.started)
+        while queue and (out is None or (self.time_left() and time.monotonic() < until)):
             batch = []
             while queue and len(batch) + (out is None) < per_batch:
                 extra = queue.pop(0)

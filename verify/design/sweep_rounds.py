@@ -170,6 +170,11 @@ class SweepRounds:
         self._base = (plan, cost, res)
         return cost, res
 
+    @property
+    def full_s(self) -> float:
+        """How long the last run of every sweep run took (s; 0 before one)."""
+        return self._full_s
+
     def has_base(self, plan: Plan) -> bool:
         """Whether the sweep's results of ``plan`` are known (`keeps` need not run it)."""
         return self._base is not None and self._base[0] is plan
