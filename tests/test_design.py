@@ -452,43 +452,40 @@ def _one_site_search(monkeypatch, tries, judge, budget_s=60.0):
     return plan, S.Search(judge, None, time.monotonic() + budget_s, log=lambda s: None)
 
 
-def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
+def _controller_round_of_many_tries(monkeypatch, batches: int, delay: float, budget_s: float):
+    """(seconds, batches run) of a controller round with more tries than its budget
+    holds: settings that need no geometry (a margin try needs the mission's), each batch
+    ``delay`` seconds, none helps."""
     import time
 
     from verify.design.search import MAX_LANES
 
-    # settings that need no geometry (a margin try needs the mission's), more than the
-    # batches that fit: each batch takes 0.3 s; a setting never helps
     per_batch = MAX_LANES // _FakeJudge.n
-    tries = tuple({"rudder_gain": 1.0 + k / 100} for k in range(10 * per_batch))
-    judge = _FakeJudge(lambda c: 1.0, delay=0.3)
-    plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=0.75)
+    tries = tuple({"rudder_gain": 1.0 + k / 100} for k in range(batches * per_batch))
+    judge = _FakeJudge(lambda c: 1.0, delay=delay)
+    plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=budget_s)
     t0 = time.monotonic()
     search._controller_round(plan)
+    return time.monotonic() - t0, judge.batches
+
+
+def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
+    seconds, batches = _controller_round_of_many_tries(monkeypatch, 10, 0.3, 0.75)
     # two batches fit (0.6 s); a third would end at 0.9 s: it is not started (before, it
     # was, and the search ended 0.15 s late)
-    assert time.monotonic() - t0 < 0.75
-    assert judge.batches == 2
+    assert seconds < 0.75
+    assert batches == 2
 
 
 def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monkeypatch):
     """With more tries than the budget holds, the controller's round starts no batch past
     ``controller_share`` of it (a 15-minute design of a 145-site coast once spent all of
     it on four batches of controller tries and never judged a heading)."""
-    import time
-
-    from verify.design.search import MAX_LANES
-
-    per_batch = MAX_LANES // _FakeJudge.n
-    tries = tuple({"rudder_gain": 1.0 + k / 100} for k in range(40 * per_batch))
-    judge = _FakeJudge(lambda c: 1.0, delay=0.2)
-    plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=4.0)
-    t0 = time.monotonic()
-    search._controller_round(plan)
+    seconds, batches = _controller_round_of_many_tries(monkeypatch, 40, 0.2, 4.0)
     # batches of 0.2 s: the last one starts before 2 s and ends by 2.2 s (11 at most;
     # without the share, 19 until the deadline)
-    assert time.monotonic() - t0 < 0.55 * 4.0 + 0.1
-    assert 8 <= judge.batches <= 11
+    assert seconds < 0.55 * 4.0 + 0.1
+    assert 8 <= batches <= 11
 
 
 def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypatch):
