@@ -520,7 +520,7 @@ def repair(
             }
         )
         # an unchanged site ok before and after, or with the same figures, says nothing
-        # about the repair (one of the shipped Brest mission printed 99 such lines):
+        # about the repair (a repair of the shipped Brest mission printed 99 such lines):
         # counted, not listed
         if what == "unchanged" and (b == a or (b and a and b[2] == a[2] == "ok")):
             same[b[2] if b else "not in the report"] += 1
