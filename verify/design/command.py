@@ -273,6 +273,7 @@ def design(
 ):
     """`sailverify design`: returns (exit code, design.json as a dict); ``cluster``: a Ray
     address on which the search's candidates are evaluated."""
+    from verify.design.kinematic_rounds import PointBoatRounds
     from verify.design.mission_file import kept_reasons
     from verify.design.search import Search, default_spacing, new_plan
 
@@ -317,7 +318,14 @@ def design(
     sweep = _sweep(cm, campaign, sailor, say)
     _on(sweep and sweep.judge, cluster)
     search = Search(
-        judge, sailor, deadline, log=say, sweep=sweep, sweep_share=SWEEP_SHARE, **_FOCUS
+        judge,
+        sailor,
+        deadline,
+        log=say,
+        sweep=sweep,
+        sweep_share=SWEEP_SHARE,
+        point_boat=PointBoatRounds.of(sailor, campaign, _drawn, say),
+        **_FOCUS,
     )
     try:
         plan = search.run(plan)

@@ -37,7 +37,14 @@ from model.angles import bearing_offset, bearing_to_math
 SHORE_PENALTY = 3.0  # extra cost per metre at the shore (falls to 0 at shore_scale)
 HEADING_STEP_DEG = 10.0  # candidate headings: every 10 degrees
 STEERING_ERROR_DEG = 12.0  # a heading must be safe when steered this far off (the audit's)
-SAIL_MARGIN_DEG = 8.0  # a heading this close to the no-go zone counts as unsailable
+# a heading this close to the no-go zone counts as unsailable. The paper's boat makes
+# little way there: 20 deg outside its no-go angle (25 deg) its polar gives 18 % of its
+# top speed, and the campaign's boats on the Solent sailed 30 to 35 deg off the wind at a
+# median 0.30 times the wind's speed, against 1.9 at 45 to 50. With 8 deg, a list's first
+# sailable heading in a head wind was often such a crawl, the boats lay in irons on it
+# (623 of 787 failures of a Solent design), and the design validated at 61.6 % arrival;
+# with 20, 71.0 and 84.7 % in two designs (docs/design.md)
+SAIL_MARGIN_DEG = 20.0
 WIND_STEP_DEG = 5.0
 MAX_RAY_STEPS = 300
 FAR_SPACING = 6.0  # far from the route, sites are up to this many route spacings apart

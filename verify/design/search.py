@@ -17,9 +17,13 @@ Each round (coordinate descent over the discrete choices):
    held-out scenarios (`Search._confirmed`) and brings no fewer of the deterministic
    sweep's runs to the target (`verify.design.sweep_rounds.SweepRounds.keeps`).
 
-Before the heading rounds, once, a few settings of the sail's trim range, the course
-check, the rudder and the site margins (each site's own: the widest its headings allow,
-`verify.design.layout.Margins`, up to a cap) are tried on every training scenario
+First, and again after the controller's settings if they changed, heading rounds on the
+point boat (``point_boat``, `verify.design.kinematic_rounds`): a kinematic model that
+judges hundreds of alternatives in seconds, for at most ``point_boat_share`` of the
+budget each time. Then, before the engine's heading rounds, once, a few settings of the
+sail's trim range, the course check, the rudder and the site margins (each site's own:
+the widest its headings allow, `verify.design.layout.Margins`, up to a cap) are tried on
+every training scenario
 (``CONTROLLER_TRIES``: on the paper's model they change the failures more than any one
 site does), several side by side in one batch, until they are all tried or
 ``controller_share`` of the budget has passed; then, for a share of the time left, heading
@@ -360,6 +364,11 @@ class Search:
     # budget: on a 145-site coast it never ran out of tries, spent the whole budget
     # (a batch of five tries is three minutes there), and left the headings unjudged
     controller_share: float = 0.5
+    # heading rounds on the point boat (`kinematic_rounds.PointBoatRounds`), before the
+    # controller's round and again after it when it changed the settings, each for at
+    # most this share of the budget; None: none
+    point_boat: object = None
+    point_boat_share: float = 0.1
     _n_train: int | None = None  # after `focus_on`, the judge's first rows train
     _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
     _held: tuple | None = None  # (plan, cost, results) on the held-out rows
@@ -459,8 +468,14 @@ class Search:
         rounds after it even when it costs more at first, but the search never returns
         a plan worse than one it has seen."""
         stale = not self.tune_controller  # no cost of the plan as it now stands
+        plan = self._point_boat_rounds(plan)
         if self.tune_controller:
+            before = (dict(plan.controller), plan.margin_cap)
             plan, cost, res = self._controller_round(plan)
+            if (plan.controller, plan.margin_cap) != before:
+                moved = self._point_boat_rounds(plan)
+                stale = not np.array_equal(moved.choice, plan.choice)
+                plan = moved
         if self.sweep is not None and self.time_left(self.sweep.judge.n):
             now = time.monotonic()
             swept = self.sweep.run(plan, now + self.sweep_share * (self.deadline - now))
@@ -495,6 +510,16 @@ class Search:
         if best[1] is not plan:
             self._say("end", best[1], best[0], "back to the best plan seen")
         return best[1]
+
+    def _point_boat_rounds(self, plan: Plan) -> Plan:
+        if self.point_boat is None:
+            return plan
+        now = time.monotonic()
+        share = self.point_boat_share * (self.deadline - self.started)
+        out = self.point_boat.run(plan, min(now + share, self.deadline))
+        self.rounds += self.point_boat.rounds
+        self.point_boat.rounds = []
+        return out
 
     def focus_on(self, plan: Plan):
         """Run ``plan`` on a pilot of ``pilot`` scenarios (the search's seed) and train

@@ -1,0 +1,277 @@
+"""Heading rounds on the point boat (`verify.design.kinematic`), before the engine's.
+
+The point boat sails every wind direction the campaign draws (a 5-degree grid), from the
+start and from points of the start's jitter, for a few ideal times, in seconds for a
+whole round; the engine's sweep takes minutes for one. A round is a coordinate descent
+over the sites' options, as the engine's rounds are: for the sites most to blame (each
+failed run's cost shared by its time in each), every untried option of each is sailed on
+the runs that visited the site (a run that never enters a cell cannot change with its
+list, so that is the change's exact effect on every run); each site's best change that
+lowers the cost is kept, all of them together when together they do better than the
+best one alone. After a round that kept nothing, every pair of options of the two cells
+each cycle spends most of its time in is tried, as the engine's sweep rounds do.
+
+The rounds choose among the same options as the engine's, which the layout made safe
+from all over each cell with steering error; they only order the engine's work: the
+engine's sweep, its pilot and the held-out check judge the plan after them, and keep or
+undo what the point boat chose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verify.design import kinematic as K
+from verify.design.evaluate import HARD_COST, TIME_WEIGHT
+from verify.design.search import Plan, plan_copy
+
+HORIZON_FACTOR = 3.0  # ideal times a run gets
+JITTERED = 2  # starts per wind drawn within the start's jitter, besides the start itself
+# the runs from jittered starts have a wind that swings this many times the campaign's
+# mean shift either side (the first one way, the second the other), those from the
+# start a steady one
+SHIFT_SWING = 1.5
+MAX_LANES = 30_000  # lanes of one batch
+MIN_GAIN = 0.1  # a change must lower the cost of the runs by this much (cost units)
+PROGRESS_WEIGHT = 0.5  # a timed-out run costs this much more for the share of route left
+
+
+@dataclass
+class PointBoatRounds:
+    """Runs rounds on the point boat until a deadline; ``log`` gets one line a round."""
+
+    sailor: object  # `verify.design.search.Sailor` of the mission
+    winds: np.ndarray  # [N] wind directions of the runs (compass deg, from)
+    starts: np.ndarray  # [N, 2] start points (m)
+    ideal: np.ndarray  # [N] ideal times (s)
+    wind_mps: float  # the campaign's mean wind speed
+    shift_deg: np.ndarray  # [N] how far the wind of each run swings either side (deg)
+    log: object = print
+    rounds: list = field(default_factory=list)
+    _started: float = 0.0  # time.monotonic() at which `run` began
+    _course: tuple = (None, None)  # (points' bytes, their `kinematic.Course`)
+    _targeted: set = field(default_factory=set)
+
+    @staticmethod
+    def of(sailor, campaign, drawn, log=print, seed: int = 0) -> PointBoatRounds | None:
+        """The rounds of ``campaign``'s winds (``drawn``: whether it draws a direction);
+        None when it draws none or no route leads to the target."""
+        from verify.engine.ideal import Polar, ideal_times, water_route
+
+        cm = sailor.cm
+        m = cm.mission
+        winds = np.arange(0.0, 360.0, 5.0)
+        winds = winds[drawn(campaign, winds)]
+        route = water_route(cm)
+        if not len(winds) or route is None:
+            return None
+        speed = campaign.dists.get("wind_speed_mps")
+        wind_mps = float(np.mean(speed.values)) if speed is not None else 0.3
+        rng = np.random.default_rng(seed)
+        jitter = float(m.start_jitter_m)
+        starts = [np.tile(m.start, (len(winds), 1))]
+        for _ in range(JITTERED if jitter > 0 else 0):
+            r = jitter * np.sqrt(rng.uniform(size=len(winds)))
+            a = rng.uniform(0.0, 2.0 * np.pi, len(winds))
+            starts.append(np.asarray(m.start) + np.column_stack([r * np.cos(a), r * np.sin(a)]))
+        shifts = campaign.dists.get("wind_shift_sigma_deg")
+        amp = SHIFT_SWING * (float(np.mean(shifts.values)) if shifts is not None else 0.0)
+        swing = np.repeat([0.0, amp, -amp][: len(starts)], len(winds))
+        starts = np.vstack(starts)
+        ok = np.asarray(sailor.clear.at(starts[:, 0], starts[:, 1])) > m.hull_margin_m
+        w = np.tile(winds, len(starts) // len(winds))[ok]
+        ideal = ideal_times(route, Polar(m), w, np.full(len(w), wind_mps), m.target_radius_m)
+        keep = np.isfinite(ideal)
+        return PointBoatRounds(
+            sailor, w[keep], starts[ok][keep], ideal[keep], wind_mps, swing[ok][keep], log
+        )
+
+    @property
+    def n(self) -> int:
+        return len(self.winds)
+
+    def course(self, plan: Plan) -> K.Course:
+        key = plan.points.tobytes()
+        if self._course[0] != key:
+            self._course = (key, K.Course.of(self.sailor, plan.points, self.wind_mps))
+        return self._course[1]
+
+    def sail(self, plan: Plan, jobs):
+        """(cost [lanes], `kinematic.Runs`) of jobs [(choice, rows)]: each ``choice`` of
+        the plan's options sailed on the runs ``rows``."""
+        width = max(len(o) for opts in plan.options for o in opts)
+        tables = np.full((len(jobs), len(plan.points), width), np.nan)
+        margins = np.zeros((len(jobs), len(plan.points)))
+        floor = _floor(plan, self.sailor)
+        for c, (choice, _) in enumerate(jobs):
+            for i, heads in enumerate(plan.lists(choice)):
+                tables[c, i, : len(heads)] = heads
+            own = plan.margins(choice)
+            margins[c] = floor if own is None else np.where(np.isnan(own), floor, own)
+        rows = np.concatenate([r for _, r in jobs])
+        lane_table = np.repeat(np.arange(len(jobs)), [len(r) for _, r in jobs])
+        ctl = K.Controller.of(self.sailor.cm.mission.controller, plan.controller)
+        runs = K.sail(
+            self.course(plan),
+            tables,
+            margins,
+            lane_table,
+            self.winds[rows],
+            self.starts[rows],
+            HORIZON_FACTOR * self.ideal[rows],
+            ctl,
+            self.shift_deg[rows],
+        )
+        return self._cost(runs, rows), runs
+
+    def _cost(self, runs: K.Runs, rows) -> np.ndarray:
+        """The engine's cost of each run (`evaluate.Judge.lane_cost`), plus, for a run
+        that timed out, `PROGRESS_WEIGHT` times the share of its route left (as the
+        engine's sweep rounds count it: a change that moves a cycle on counts)."""
+        to_go = self.sailor.to_target
+        start = max(float(to_go.at(*self.sailor.cm.mission.start)), 1.0)
+        left = np.clip(np.nan_to_num(to_go.at(runs.x, runs.y) / start, posinf=1.0), 0, 1)
+        return np.select(
+            [runs.status == K.REACHED, runs.status == K.COLLIDED],
+            [TIME_WEIGHT * runs.time_s / self.ideal[rows], HARD_COST],
+            1.0 + PROGRESS_WEIGHT * left,
+        )
+
+    def run(self, plan: Plan, deadline: float) -> Plan:
+        """The plan with the point boat's best heading changes; stops when a round keeps
+        nothing (pairs included) or at ``deadline`` (time.monotonic())."""
+        self._started = time.monotonic()
+        plan = plan_copy(plan)  # its options grow (`_add_targeted`)
+        cost, runs = self.sail(plan, [(plan.choice, np.arange(self.n))])
+        self._say(plan, cost, runs, "the plan as it came")
+        tried: dict[tuple, set] = {}
+        pairs = False
+        while time.monotonic() < deadline:
+            jobs = self._moves(plan, cost, runs, tried, pairs)
+            if not jobs:
+                if pairs:
+                    break
+                pairs = True
+                continue
+            out, _ = self.sail(plan, [(c, who) for _, _, c, who in jobs])
+            best: dict[tuple, tuple] = {}
+            at = 0
+            for key, opts, choice, who in jobs:
+                gain = float(cost[who].sum() - out[at : at + len(who)].sum())
+                at += len(who)
+                tried.setdefault(key, set()).add(opts)
+                if gain > MIN_GAIN and gain > best.get(key, (0.0,))[0]:
+                    best[key] = (gain, choice)
+            note = f"{len(jobs)} alternatives on {len({j[0] for j in jobs})} " + (
+                "pairs of sites" if pairs else "sites"
+            )
+            if not best:
+                self._say(plan, cost, runs, note + ", none better")
+                if pairs:
+                    break
+                pairs = True
+                continue
+            plan, cost, runs, kept = self._keep(plan, best)
+            self._say(plan, cost, runs, note + f"; changed {kept} site(s)")
+            tried.clear()  # a change moves the runs through every other cell
+            pairs = False
+        return plan
+
+    def _keep(self, plan: Plan, best: dict):
+        """(plan, cost, runs, sites changed): every move of ``best`` together, or the
+        best one alone where that does better (on every run)."""
+        together = plan.choice.copy()
+        for key, (_, choice) in best.items():
+            together[list(key)] = choice[list(key)]
+        single = max(best.values(), key=lambda b: b[0])[1]
+        everyone = np.arange(self.n)
+        cost, runs = self.sail(plan, [(together, everyone), (single, everyone)])
+        n = self.n
+        chosen, part = (together, slice(0, n))
+        if cost[n:].sum() < cost[:n].sum():
+            chosen, part = (single, slice(n, 2 * n))
+        new = plan_copy(plan)
+        new.choice = chosen.copy()
+        return new, cost[part], _runs_part(runs, part), int(np.sum(chosen != plan.choice))
+
+    def _moves(self, plan: Plan, cost, runs: K.Runs, tried, pairs: bool) -> list:
+        """[(key, options, choice, runs)]: untried changes of one site's list (or, with
+        ``pairs``, of the two cells a failed run spent most of its time in), each on the
+        runs that visited its sites, up to `MAX_LANES` lanes."""
+        failed = runs.status != K.REACHED
+        t = np.where(plan.fixed[None, :], 0.0, runs.time_in)
+        share = t / np.maximum(t.sum(axis=1, keepdims=True), 1e-9)
+        blame = (share * failed[:, None]).T @ cost
+        visits = runs.time_in > 0
+        self._add_targeted(plan, blame, visits & failed[:, None])
+        jobs, lanes = [], 0
+        for key in self._pairs(t, failed) if pairs else [(int(i),) for i in np.argsort(-blame)]:
+            if not pairs and blame[key[0]] <= 0:
+                break
+            who = np.nonzero(visits[:, list(key)].any(axis=1))[0]
+            done = tried.get(key, set())
+            for opts in np.ndindex(*[len(plan.options[i]) for i in key]):
+                if any(o == plan.choice[i] for o, i in zip(opts, key, strict=True)) or opts in done:
+                    continue
+                if lanes + len(who) > MAX_LANES and jobs:
+                    return jobs
+                choice = plan.choice.copy()
+                choice[list(key)] = opts
+                jobs.append((key, opts, choice, who))
+                lanes += len(who)
+        return jobs
+
+    @staticmethod
+    def _pairs(t, failed) -> list:
+        """Pairs of sites (open to change) that failed runs spent the most time in, the
+        pairs that hold the most failed runs first."""
+        order = np.argsort(-t, axis=1)[:, :2]
+        count: dict[tuple, int] = {}
+        for run in np.nonzero(failed)[0]:
+            i, j = sorted(int(s) for s in order[run])
+            if t[run, i] > 0 and t[run, j] > 0:
+                count[(i, j)] = count.get((i, j), 0) + 1
+        return sorted(count, key=lambda p: -count[p])
+
+    def _add_targeted(self, plan: Plan, blame, failed_visits) -> None:
+        """Adds to the options of each blamed site not given them yet the candidate lists
+        best in the winds of the failed runs that visited it (`Sailor.options_for`)."""
+        for i in np.nonzero((blame > 0) & ~plan.fixed)[0]:
+            if int(i) in self._targeted or not failed_visits[:, i].any():
+                continue
+            self._targeted.add(int(i))
+            extra = self.sailor.options_for(plan.points, int(i), self.winds[failed_visits[:, i]])
+            extra = [o for o in extra if o not in plan.options[i]]
+            plan.options[i] = list(plan.options[i]) + extra
+
+    def _say(self, plan: Plan, cost, runs: K.Runs, note: str):
+        reached = int(np.sum(runs.status == K.REACHED))
+        lost = int(np.sum(runs.status == K.COLLIDED))
+        self.rounds.append(
+            {
+                "phase": "point boat",
+                "elapsed_s": round(time.monotonic() - self._started, 1),
+                "reached": reached,
+                "lost": lost,
+                "runs": self.n,
+                "note": note,
+            }
+        )
+        self.log(
+            f"design: point boat: {reached} of {self.n} runs reach the target, {lost} lost, "
+            f"cost {float(cost.sum()):.1f}; {note}"
+        )
+
+
+def _floor(plan: Plan, sailor) -> float:
+    """The controller's own site margin (m) under the plan's settings."""
+    return float(plan.controller.get("site_margin", sailor.cm.mission.controller.site_margin))
+
+
+def _runs_part(runs: K.Runs, part) -> K.Runs:
+    return K.Runs(
+        runs.status[part], runs.time_s[part], runs.x[part], runs.y[part], runs.time_in[part]
+    )
