@@ -1,20 +1,21 @@
 """Heading rounds on the point boat (`verify.design.kinematic`), before the engine's.
 
 The point boat sails every wind direction the campaign draws (a 5-degree grid), from the
-start and from points of the start's jitter, for a few ideal times, in seconds for a
-whole round; the engine's sweep takes minutes for one. A round is a coordinate descent
-over the sites' options, as the engine's rounds are: for the sites most to blame (each
-failed run's cost shared by its time in each), every untried option of each is sailed on
-the runs that visited the site (a run that never enters a cell cannot change with its
-list, so that is the change's exact effect on every run); each site's best change that
-lowers the cost is kept, all of them together when together they do better than the
-best one alone. After a round that kept nothing, every pair of options of the two cells
-each cycle spends most of its time in is tried, as the engine's sweep rounds do.
+start with a steady wind and from points of the start's jitter with a slowly swinging
+one, for a few ideal times: a whole round takes seconds, where the engine's sweep takes
+minutes for one. A round is a coordinate descent over the sites' options, as the
+engine's rounds are: for the sites most to blame (each failed run's cost shared by its
+time in each), every untried option of each is sailed on the runs that visited the site
+(a run that never enters a cell cannot change with its list, so that is the change's
+exact effect on every run); each site's best change that lowers the cost is kept, all of
+them together when together they do better than the best one alone. After a round that
+kept nothing, every pair of options of the two cells each cycle spends most of its time
+in is tried, as the engine's sweep rounds do.
 
-The rounds choose among the same options as the engine's, which the layout made safe
-from all over each cell with steering error; they only order the engine's work: the
-engine's sweep, its pilot and the held-out check judge the plan after them, and keep or
-undo what the point boat chose.
+The options are the layout's (safe from all over each cell with steering error) and the
+lists best in the winds of each blamed site's failed runs. The point boat sees neither
+waves nor noise nor the path of a turn, so its plan is where the engine's rounds start,
+not the design: they judge it and change what their runs show to fail.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import numpy as np
 from verify.design import kinematic as K
 from verify.design.evaluate import HARD_COST, TIME_WEIGHT
 from verify.design.search import Plan, plan_copy
+from verify.design.sweep_rounds import cycle_pairs, with_lists_for_failed_winds
 
 HORIZON_FACTOR = 3.0  # ideal times a run gets
 JITTERED = 2  # starts per wind drawn within the start's jitter, besides the start itself
@@ -142,14 +144,18 @@ class PointBoatRounds:
 
     def run(self, plan: Plan, deadline: float) -> Plan:
         """The plan with the point boat's best heading changes; stops when a round keeps
-        nothing (pairs included) or at ``deadline`` (time.monotonic())."""
+        nothing (pairs included), or before a round as long as the last would end past
+        ``deadline`` (time.monotonic(); on the Solent, without that, four rounds of 45 s
+        took twice their 1.5 minutes)."""
         self._started = time.monotonic()
-        plan = plan_copy(plan)  # its options grow (`_add_targeted`)
+        plan = plan_copy(plan)  # its options grow (`_moves`)
         cost, runs = self.sail(plan, [(plan.choice, np.arange(self.n))])
         self._say(plan, cost, runs, "the plan as it came")
         tried: dict[tuple, set] = {}
         pairs = False
-        while time.monotonic() < deadline:
+        last = 0.0  # how long the last round took (s): a round is one batch, unstoppable
+        while time.monotonic() + last < deadline:
+            t0 = time.monotonic()
             jobs = self._moves(plan, cost, runs, tried, pairs)
             if not jobs:
                 if pairs:
@@ -157,6 +163,7 @@ class PointBoatRounds:
                 pairs = True
                 continue
             out, _ = self.sail(plan, [(c, who) for _, _, c, who in jobs])
+            last = time.monotonic() - t0
             best: dict[tuple, tuple] = {}
             at = 0
             for key, opts, choice, who in jobs:
@@ -206,9 +213,13 @@ class PointBoatRounds:
         share = t / np.maximum(t.sum(axis=1, keepdims=True), 1e-9)
         blame = (share * failed[:, None]).T @ cost
         visits = runs.time_in > 0
-        self._add_targeted(plan, blame, visits & failed[:, None])
+        failed_visits = visits & failed[:, None]
+        more = with_lists_for_failed_winds(
+            self.sailor, plan, blame, failed_visits, self.winds, self._targeted
+        )
+        plan.options = more.options  # the rounds' own copy (`run`)
         jobs, lanes = [], 0
-        for key in self._pairs(t, failed) if pairs else [(int(i),) for i in np.argsort(-blame)]:
+        for key in cycle_pairs(t, failed) if pairs else [(int(i),) for i in np.argsort(-blame)]:
             if not pairs and blame[key[0]] <= 0:
                 break
             who = np.nonzero(visits[:, list(key)].any(axis=1))[0]
@@ -223,29 +234,6 @@ class PointBoatRounds:
                 jobs.append((key, opts, choice, who))
                 lanes += len(who)
         return jobs
-
-    @staticmethod
-    def _pairs(t, failed) -> list:
-        """Pairs of sites (open to change) that failed runs spent the most time in, the
-        pairs that hold the most failed runs first."""
-        order = np.argsort(-t, axis=1)[:, :2]
-        count: dict[tuple, int] = {}
-        for run in np.nonzero(failed)[0]:
-            i, j = sorted(int(s) for s in order[run])
-            if t[run, i] > 0 and t[run, j] > 0:
-                count[(i, j)] = count.get((i, j), 0) + 1
-        return sorted(count, key=lambda p: -count[p])
-
-    def _add_targeted(self, plan: Plan, blame, failed_visits) -> None:
-        """Adds to the options of each blamed site not given them yet the candidate lists
-        best in the winds of the failed runs that visited it (`Sailor.options_for`)."""
-        for i in np.nonzero((blame > 0) & ~plan.fixed)[0]:
-            if int(i) in self._targeted or not failed_visits[:, i].any():
-                continue
-            self._targeted.add(int(i))
-            extra = self.sailor.options_for(plan.points, int(i), self.winds[failed_visits[:, i]])
-            extra = [o for o in extra if o not in plan.options[i]]
-            plan.options[i] = list(plan.options[i]) + extra
 
     def _say(self, plan: Plan, cost, runs: K.Runs, note: str):
         reached = int(np.sum(runs.status == K.REACHED))

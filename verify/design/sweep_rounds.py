@@ -326,14 +326,8 @@ class SweepRounds:
         first), every untried change of both lists at once (one of them alone is a single
         move), on the failed runs that visited both, up to `SCREEN_LANES` runs."""
         t = np.where(plan.fixed, 0.0, np.asarray(res["time_in_site"], float))
-        order = np.argsort(-t, axis=1)[:, :2]
-        runs_of: dict[tuple, int] = {}  # pair of sites: the failed runs it holds most
-        for run in np.nonzero(failed)[0]:
-            i, j = sorted(int(s) for s in order[run])
-            if t[run, i] > 0 and t[run, j] > 0:
-                runs_of[(i, j)] = runs_of.get((i, j), 0) + 1
         jobs, lanes = [], 0
-        for i, j in sorted(runs_of, key=lambda p: -runs_of[p]):
+        for i, j in cycle_pairs(t, failed):
             who = np.nonzero(failed & (t[:, i] > 0) & (t[:, j] > 0))[0]
             done = tried.get((i, j), set())
             for a in range(len(plan.options[i])):
@@ -374,17 +368,40 @@ class SweepRounds:
         if self.sailor is None:
             return plan
         winds = self.judge.cols["wind_from_deg"]
-        out = plan
-        for i in np.nonzero((blame > 0) & ~plan.fixed)[0]:
-            if int(i) in self._targeted or not failed_visits[:, i].any():
-                continue
-            self._targeted.add(int(i))
-            extra = self.sailor.options_for(plan.points, int(i), winds[failed_visits[:, i]])
-            extra = [o for o in extra if o not in plan.options[i]]
-            if extra:
-                out = plan_copy(plan) if out is plan else out
-                out.options[i] = list(plan.options[i]) + extra
-        return out
+        return with_lists_for_failed_winds(
+            self.sailor, plan, blame, failed_visits, winds, self._targeted
+        )
+
+
+def with_lists_for_failed_winds(sailor, plan: Plan, blame, failed_visits, winds, given: set):
+    """``plan`` (a copy where anything is added) with, for each blamed site open to change
+    and not in ``given`` (which it then joins), the candidate lists best in the winds
+    (compass deg, one per run) of the failed runs that visited it (``failed_visits``
+    [runs, S]; `Sailor.options_for`) added to its options."""
+    out = plan
+    for i in np.nonzero((blame > 0) & ~plan.fixed)[0]:
+        if int(i) in given or not failed_visits[:, i].any():
+            continue
+        given.add(int(i))
+        extra = sailor.options_for(plan.points, int(i), winds[failed_visits[:, i]])
+        extra = [o for o in extra if o not in plan.options[i]]
+        if extra:
+            out = plan_copy(plan) if out is plan else out
+            out.options[i] = list(plan.options[i]) + extra
+    return out
+
+
+def cycle_pairs(time_in_site, failed) -> list:
+    """The pairs of sites (i < j) that failed runs spent the most time in, each pair the
+    two sites of one run (``time_in_site`` [runs, S], s; 0 for a site closed to change),
+    the pairs that hold the most failed runs first."""
+    order = np.argsort(-time_in_site, axis=1)[:, :2]
+    runs_of: dict[tuple, int] = {}
+    for run in np.nonzero(failed)[0]:
+        i, j = sorted(int(s) for s in order[run])
+        if time_in_site[run, i] > 0 and time_in_site[run, j] > 0:
+            runs_of[(i, j)] = runs_of.get((i, j), 0) + 1
+    return sorted(runs_of, key=lambda p: -runs_of[p])
 
 
 def where_failures_stay(points, res, per_run: int = 2) -> np.ndarray:
