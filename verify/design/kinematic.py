@@ -14,9 +14,11 @@ wind loses its way first); a site change follows the nearest reference point wit
 site's hysteresis (a new site must be its margin nearer) and takes the new site's first
 heading, or the one the controller's ``resume`` or ``keep_heading`` keep; with
 ``irons_memory``, a heading within ``irons_skip`` of the wind is skipped for that long
-after a stall. A step that comes within the hull margin of land or of the area's edge
-ends in a collision, one into the target circle in an arrival. Times are those of the
-campaign's mean wind (the paper's model makes every speed proportional to the wind's).
+after a stall. A turn of more than 45 deg costs `TURN_S` (the path of the turn is not
+sailed: a gybe that sweeps through the next cell is not seen). A step that comes within
+the hull margin of land or of the area's edge ends in a collision, one into the target
+circle in an arrival. Times are those of the campaign's mean wind (the paper's model
+makes every speed proportional to the wind's).
 """
 
 from __future__ import annotations
