@@ -168,19 +168,25 @@ def sail(
         )
         time_in[a, s] += dt
         t[a] += dt
-        nk = np.where(give_up, _next(top, counts, c, s, k[a], wa, ctl, t[a] < wind_known[a]), k[a])
+        known = t[a] < wind_known[a]
+        nk = k[a].copy()
+        if give_up.any():
+            g = give_up
+            nk[g] = _next(top, counts, c[g], s[g], nk[g], wa[g], ctl, known[g])
         # a site change: the nearest reference point, its margin nearer than the own one
         j = course.owner.at(x[a], y[a]).astype(np.int64)
         j = np.where(j < 0, s, j)
         own = np.hypot(x[a] - course.points[s, 0], y[a] - course.points[s, 1])
         new = np.hypot(x[a] - course.points[j, 0], y[a] - course.points[j, 1])
         moved = (j != s) & (new < own - margins[c, s])
-        first = _entry(top, counts, c, j, s, h, ctl, left_site[a], left_k[a])
-        first = np.where(t[a] < wind_known[a], _skip(top, counts, c, j, first, wa, ctl), first)
-        left_site[a] = np.where(moved, s, left_site[a])
-        left_k[a] = np.where(moved, nk, left_k[a])
-        site[a] = np.where(moved, j, s)
-        k2 = np.where(moved, first, nk)
+        k2 = nk.copy()
+        if moved.any():
+            e, m = a[moved], moved
+            first = _entry(top, counts, c[m], j[m], h[m], ctl, left_site[e], left_k[e])
+            skipped = _skip(top, counts, c[m], j[m], first, wa[m], ctl)
+            k2[m] = np.where(known[m], skipped, first)
+            left_site[e], left_k[e] = s[m], nk[m]
+            site[e] = j[m]
         turned = np.abs(bearing_offset(top[c, site[a], k2], h)) > 45.0
         lost[a] = np.where(turned & (moving | give_up), TURN_S, lost[a])
         stalled[a] = np.where(k2 != k[a], 0.0, stalled[a])
@@ -212,8 +218,8 @@ def _skip(top, counts, c, s, k, w, ctl):
     return out
 
 
-def _entry(top, counts, c, j, s, h, ctl, left_site, left_k):
-    """The heading index a boat takes on entering site j from s on heading h: the first,
+def _entry(top, counts, c, j, h, ctl, left_site, left_k):
+    """The heading index a boat takes on entering site j on heading h: the first,
     unless ``resume`` brings it back to the one it held when it last left j, or
     ``keep_heading`` keeps the listed heading nearest h."""
     first = np.zeros(len(j), np.int64)

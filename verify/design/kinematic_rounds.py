@@ -107,12 +107,10 @@ class PointBoatRounds:
         width = max(len(o) for opts in plan.options for o in opts)
         tables = np.full((len(jobs), len(plan.points), width), np.nan)
         margins = np.zeros((len(jobs), len(plan.points)))
-        floor = _floor(plan, self.sailor)
         for c, (choice, _) in enumerate(jobs):
             for i, heads in enumerate(plan.lists(choice)):
                 tables[c, i, : len(heads)] = heads
-            own = plan.margins(choice)
-            margins[c] = floor if own is None else np.where(np.isnan(own), floor, own)
+            margins[c] = plan.leaving_margins(choice, self.sailor.cm)
         rows = np.concatenate([r for _, r in jobs])
         lane_table = np.repeat(np.arange(len(jobs)), [len(r) for _, r in jobs])
         ctl = K.Controller.of(self.sailor.cm.mission.controller, plan.controller)
@@ -252,11 +250,6 @@ class PointBoatRounds:
             f"design: point boat: {reached} of {self.n} runs reach the target, {lost} lost, "
             f"cost {float(cost.sum()):.1f}; {note}"
         )
-
-
-def _floor(plan: Plan, sailor) -> float:
-    """The controller's own site margin (m) under the plan's settings."""
-    return float(plan.controller.get("site_margin", sailor.cm.mission.controller.site_margin))
 
 
 def _runs_part(runs: K.Runs, part) -> K.Runs:

@@ -156,10 +156,12 @@ class Plan:
             ]
         )
 
-    def leaving_margins(self, choice=None) -> np.ndarray:
+    def leaving_margins(self, choice=None, cm=None) -> np.ndarray:
         """[S] how far past its edge a boat holds each site (m): its own margin, else the
-        controller's."""
-        cm = self.guards.cm if self.guards is not None else self.geometry.cm
+        controller's (that of ``cm``'s mission under the plan's settings; default the
+        mission of the plan's guards or geometry)."""
+        if cm is None:
+            cm = self.guards.cm if self.guards is not None else self.geometry.cm
         floor = float(self.controller.get("site_margin", cm.mission.controller.site_margin))
         own = self.margins(choice)
         if own is None:
