@@ -31,8 +31,14 @@ import numpy as np
 from model.angles import bearing_offset
 from verify.design import layout as L
 
-STALL_S = 60.0  # time lost to a heading inside the no-go zone before the next one (s)
-TURN_S = 10.0  # time lost to a heading change of more than 45 deg (s): the turn
+# What a stall and a turn cost the engine's boats, fitted to its times: on the validation
+# scenarios of a Solent design (600 of 2048, the point boat on each one's wind and start),
+# the engine took 1.07 to 1.14 times the point boat's time off the wind; on a beat 1.37
+# to 1.60 with 60 and 10 s, 1.18 to 1.31 with 150 and 60 s (1.11 to 1.25 with 240 and 60).
+# On a Marseille design 60 and 10 s already fitted its beats (0.94 to 1.20), and 240 and
+# 60 made the point boat slower than the engine (0.77). These are in between.
+STALL_S = 90.0  # time lost to a heading inside the no-go zone before the next one (s)
+TURN_S = 30.0  # time lost to a heading change of more than 45 deg (s): the turn
 SHIFT_PERIOD_S = 1800.0  # a shifting wind swings once in this time (s)
 STEP_CELLS = 1.5  # a step sails at most this many raster cells
 REACHED, COLLIDED, TIMED_OUT = 1, 2, 3

@@ -30,7 +30,14 @@ from verify.design.evaluate import HARD_COST, TIME_WEIGHT
 from verify.design.search import Plan, plan_copy
 from verify.design.sweep_rounds import cycle_pairs, with_lists_for_failed_winds
 
-HORIZON_FACTOR = 3.0  # ideal times a run gets
+# ideal times a run gets. On a beat the engine's boats take longer than the point boat's
+# (about 1.3 to 1.5 times, with `kinematic`'s stall and turn costs), so a point boat's run
+# of more than 2 ideal times is one the engine's training runs (3 ideal times,
+# `command.TRAINING_HORIZON_FACTOR`) would time out on. With 3 here, the point boat said
+# that a Solent design reached in 216 of its 216 runs, while the validation's failures
+# (head winds, all `cycle`) were runs the point boat sailed in 1.9 to 2.7 ideal times,
+# and its rounds had nothing left to mend
+HORIZON_FACTOR = 2.0
 JITTERED = 2  # starts per wind drawn within the start's jitter, besides the start itself
 # the runs from jittered starts have a wind that swings this many times the campaign's
 # mean shift either side (the first one way, the second the other), those from the
