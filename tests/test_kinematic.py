@@ -173,3 +173,59 @@ def test_the_point_boat_rounds_mend_a_seeded_defect_and_the_engine_agrees(tmp_pa
         res = judge.run([p.table()] * len(rows), rows, [p.controller] * len(rows))
         reached.append(int(np.sum(res["outcome"] == "reached")))
     assert reached[1] > reached[0], reached
+
+
+def test_the_runs_from_the_sites_find_a_cell_off_the_route_that_sends_boats_ashore():
+    # the designed tiny bay with one site that no run from the start enters (the one
+    # nearest land) given a list that points at the land from its reference point:
+    # only the runs from the sites see it, and the rounds mend it there
+    import shutil
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from tests.campaign_files import ROOT, TINY
+    from verify.design.command import _drawn
+    from verify.design.kinematic_rounds import PointBoatRounds
+    from verify.design.search import Sailor, new_plan
+    from verify.engine.campaign import load_campaign
+    from verify.missions.mission import compile_mission
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp) / "m"
+        shutil.copytree(ROOT / "tests" / "fixtures" / "tiny_designed", folder)
+        shutil.copy(TINY / "campaign.toml", folder)
+        campaign = load_campaign(folder / "campaign.toml")
+    m = campaign.mission
+    sailor = Sailor(compile_mission(m))
+    points = np.array([s.point for s in m.sites], float)
+    lists = [list(s.headings_deg) for s in m.sites]
+    rounds = PointBoatRounds.of(sailor, campaign, _drawn)
+    plan = new_plan(sailor, points, lists)
+    _, runs = rounds.sail(plan, [(plan.choice, np.arange(rounds.n))])
+    off_route = np.nonzero(runs.time_in.sum(axis=0) == 0)[0]
+    i = off_route[np.argmin(sailor.clear.at(*points[off_route].T))]
+    # the bearing along which land is nearest (every 10 deg, 5 m steps)
+    bearings = np.arange(0.0, 360.0, 10.0)
+    steps = np.arange(0.0, 500.0, 5.0)
+    th = np.radians(bearings)[:, None]
+    clear = sailor.clear.at(points[i, 0] + np.sin(th) * steps, points[i, 1] + np.cos(th) * steps)
+    ashore = np.where(clear <= m.hull_margin_m, steps, np.inf).min(axis=1)
+    toward = float(bearings[np.argmin(ashore)])
+    lists[i] = [toward, (toward + 40.0) % 360.0, (toward - 40.0) % 360.0]
+    plan = new_plan(sailor, points, lists)
+    plan.fixed = np.arange(len(points)) != i
+
+    _, runs = rounds.sail(plan, [(plan.choice, np.arange(rounds.n))])
+    assert runs.time_in[:, i].sum() == 0  # from the start, no run sees the defect
+    rounds.add_site_runs(points)
+    from_i = ~rounds.starting() & np.all(rounds.starts == points[i], axis=1)
+    _, runs = rounds.sail(plan, [(plan.choice, np.arange(rounds.n))])
+    before = int(np.sum(runs.status[from_i] == K.COLLIDED))
+    assert before >= from_i.sum() // 2, (before, from_i.sum())
+
+    new = PointBoatRounds.of(sailor, campaign, _drawn).run(plan, time.monotonic() + 120.0)
+    _, runs = rounds.sail(new, [(new.choice, np.arange(rounds.n))])
+    assert int(np.sum(runs.status[from_i] == K.COLLIDED)) <= before // 4
+    assert new.lists()[i][0] != toward
+    assert np.array_equal(new.choice[plan.fixed], plan.choice[plan.fixed])

@@ -2,8 +2,9 @@
 
 The point boat sails every wind direction the campaign draws (a 5-degree grid), from the
 start with a steady wind and from points of the start's jitter with a slowly swinging
-one, for a few ideal times: a whole round takes seconds, where the engine's sweep takes
-minutes for one. A round is a coordinate descent over the sites' options, as the
+one, for a few ideal times, and from every site in every third of those winds for half
+an hour, counted only when they collide: a whole round takes seconds, where the engine's
+sweep takes minutes for one. A round is a coordinate descent over the sites' options, as the
 engine's rounds are: for the sites most to blame (each failed run's cost shared by its
 time in each), every untried option of each is sailed on the runs that visited the site
 (a run that never enters a cell cannot change with its list, so that is the change's
@@ -46,6 +47,14 @@ SHIFT_SWING = 1.5
 MAX_LANES = 30_000  # lanes of one batch
 MIN_GAIN = 0.1  # a change must lower the cost of the runs by this much (cost units)
 PROGRESS_WEIGHT = 0.5  # a timed-out run costs this much more for the share of route left
+# runs from every site, in the campaign's winds on this grid (deg), for this long (s): a
+# boat can come to any cell (a shift, a wave, another cell's mistake), and a pair of
+# cells whose lists hand it back and forth along their border onto land is found only
+# from there (a Marseille design: 20 of its 24 validation collisions at one border, in
+# winds from 227 to 240; these runs collided there in winds from 210 to 255, the runs
+# from the start never). They count only when they collide.
+SITE_WIND_STEP_DEG = 15.0
+SITE_HORIZON_S = 1800.0
 
 
 @dataclass
@@ -59,6 +68,9 @@ class PointBoatRounds:
     wind_mps: float  # the campaign's mean wind speed
     shift_deg: np.ndarray  # [N] how far the wind of each run swings either side (deg)
     log: object = print
+    # [N] whether a run is one from the start (else from a site: `SITE_HORIZON_S`, and
+    # it counts only when it collides); None: all of them
+    from_start: np.ndarray | None = None
     rounds: list = field(default_factory=list)
     _started: float = 0.0  # time.monotonic() at which `run` began
     _course: tuple = (None, None)  # (points' bytes, their `kinematic.Course`)
@@ -102,6 +114,24 @@ class PointBoatRounds:
     def n(self) -> int:
         return len(self.winds)
 
+    def add_site_runs(self, points):
+        """Adds runs from each of ``points`` ([S, 2], m), one in each of the runs' winds
+        on the `SITE_WIND_STEP_DEG` grid, in place of those from sites there were."""
+        keep = self.starting()
+        winds = np.unique(self.winds[keep])
+        winds = winds[np.isclose(np.mod(winds, SITE_WIND_STEP_DEG), 0.0)]
+        w, site = (a.ravel() for a in np.meshgrid(winds, np.arange(len(points))))
+        self.winds = np.concatenate([self.winds[keep], w])
+        self.starts = np.vstack([self.starts[keep], np.asarray(points, float)[site]])
+        site_ideal = np.full(len(w), SITE_HORIZON_S / HORIZON_FACTOR)
+        self.ideal = np.concatenate([self.ideal[keep], site_ideal])
+        self.shift_deg = np.concatenate([self.shift_deg[keep], np.zeros(len(w))])
+        self.from_start = np.concatenate([np.ones(int(keep.sum()), bool), np.zeros(len(w), bool)])
+
+    def starting(self) -> np.ndarray:
+        """[N] whether each run is one from the start."""
+        return np.ones(self.n, bool) if self.from_start is None else self.from_start
+
     def course(self, plan: Plan) -> K.Course:
         key = plan.points.tobytes()
         if self._course[0] != key:
@@ -141,11 +171,12 @@ class PointBoatRounds:
         to_go = self.sailor.to_target
         start = max(float(to_go.at(*self.sailor.cm.mission.start)), 1.0)
         left = np.clip(np.nan_to_num(to_go.at(runs.x, runs.y) / start, posinf=1.0), 0, 1)
-        return np.select(
+        cost = np.select(
             [runs.status == K.REACHED, runs.status == K.COLLIDED],
             [TIME_WEIGHT * runs.time_s / self.ideal[rows], HARD_COST],
             1.0 + PROGRESS_WEIGHT * left,
         )
+        return np.where(self.starting()[rows] | (runs.status == K.COLLIDED), cost, 0.0)
 
     def run(self, plan: Plan, deadline: float) -> Plan:
         """The plan with the point boat's best heading changes; stops when a round keeps
@@ -154,6 +185,7 @@ class PointBoatRounds:
         took twice their 1.5 minutes)."""
         self._started = time.monotonic()
         plan = plan_copy(plan)  # its options grow (`_moves`)
+        self.add_site_runs(plan.points)
         cost, runs = self.sail(plan, [(plan.choice, np.arange(self.n))])
         self._say(plan, cost, runs, "the plan as it came")
         tried: dict[tuple, set] = {}
@@ -213,7 +245,7 @@ class PointBoatRounds:
         """[(key, options, choice, runs)]: untried changes of one site's list (or, with
         ``pairs``, of the two cells a failed run spent most of its time in), each on the
         runs that visited its sites, up to `MAX_LANES` lanes."""
-        failed = runs.status != K.REACHED
+        failed = np.where(self.starting(), runs.status != K.REACHED, runs.status == K.COLLIDED)
         t = np.where(plan.fixed[None, :], 0.0, runs.time_in)
         share = t / np.maximum(t.sum(axis=1, keepdims=True), 1e-9)
         blame = (share * failed[:, None]).T @ cost
@@ -241,20 +273,25 @@ class PointBoatRounds:
         return jobs
 
     def _say(self, plan: Plan, cost, runs: K.Runs, note: str):
-        reached = int(np.sum(runs.status == K.REACHED))
-        lost = int(np.sum(runs.status == K.COLLIDED))
+        start = self.starting()
+        reached = int(np.sum(runs.status[start] == K.REACHED))
+        lost = int(np.sum(runs.status[start] == K.COLLIDED))
+        lost_sites = int(np.sum(runs.status[~start] == K.COLLIDED))
         self.rounds.append(
             {
                 "phase": "point boat",
                 "elapsed_s": round(time.monotonic() - self._started, 1),
                 "reached": reached,
                 "lost": lost,
-                "runs": self.n,
+                "runs": int(start.sum()),
+                "site_runs": int((~start).sum()),
+                "site_runs_lost": lost_sites,
                 "note": note,
             }
         )
         self.log(
-            f"design: point boat: {reached} of {self.n} runs reach the target, {lost} lost, "
+            f"design: point boat: {reached} of {int(start.sum())} runs reach the target, "
+            f"{lost} lost, {lost_sites} of {int((~start).sum())} from the sites lost, "
             f"cost {float(cost.sum()):.1f}; {note}"
         )
 
