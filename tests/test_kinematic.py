@@ -175,14 +175,12 @@ def test_the_point_boat_rounds_mend_a_seeded_defect_and_the_engine_agrees(tmp_pa
     assert reached[1] > reached[0], reached
 
 
-def test_the_runs_from_the_sites_find_a_cell_off_the_route_that_sends_boats_ashore():
+def test_the_runs_from_the_sites_find_a_cell_off_the_route_that_sends_boats_ashore(tmp_path):
     # the designed tiny bay with one site that no run from the start enters (the one
     # nearest land) given a list that points at the land from its reference point:
     # only the runs from the sites see it, and the rounds mend it there
     import shutil
-    import tempfile
     import time
-    from pathlib import Path
 
     from tests.campaign_files import ROOT, TINY
     from verify.design.command import _drawn
@@ -191,11 +189,10 @@ def test_the_runs_from_the_sites_find_a_cell_off_the_route_that_sends_boats_asho
     from verify.engine.campaign import load_campaign
     from verify.missions.mission import compile_mission
 
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp) / "m"
-        shutil.copytree(ROOT / "tests" / "fixtures" / "tiny_designed", folder)
-        shutil.copy(TINY / "campaign.toml", folder)
-        campaign = load_campaign(folder / "campaign.toml")
+    folder = tmp_path / "m"
+    shutil.copytree(ROOT / "tests" / "fixtures" / "tiny_designed", folder)
+    shutil.copy(TINY / "campaign.toml", folder)
+    campaign = load_campaign(folder / "campaign.toml")
     m = campaign.mission
     sailor = Sailor(compile_mission(m))
     points = np.array([s.point for s in m.sites], float)
@@ -219,7 +216,7 @@ def test_the_runs_from_the_sites_find_a_cell_off_the_route_that_sends_boats_asho
     _, runs = rounds.sail(plan, [(plan.choice, np.arange(rounds.n))])
     assert runs.time_in[:, i].sum() == 0  # from the start, no run sees the defect
     rounds.add_site_runs(points)
-    from_i = ~rounds.starting() & np.all(rounds.starts == points[i], axis=1)
+    from_i = ~rounds.from_start & np.all(rounds.starts == points[i], axis=1)
     _, runs = rounds.sail(plan, [(plan.choice, np.arange(rounds.n))])
     before = int(np.sum(runs.status[from_i] == K.COLLIDED))
     assert before >= from_i.sum() // 2, (before, from_i.sum())

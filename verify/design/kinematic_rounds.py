@@ -68,8 +68,8 @@ class PointBoatRounds:
     wind_mps: float  # the campaign's mean wind speed
     shift_deg: np.ndarray  # [N] how far the wind of each run swings either side (deg)
     log: object = print
-    # [N] whether a run is one from the start (else from a site: `SITE_HORIZON_S`, and
-    # it counts only when it collides); None: all of them
+    # [N] whether a run is one from the start (else from a site: `SITE_HORIZON_S`, no
+    # ideal time, and it counts only when it collides); None: all of them
     from_start: np.ndarray | None = None
     rounds: list = field(default_factory=list)
     _started: float = 0.0  # time.monotonic() at which `run` began
@@ -110,27 +110,31 @@ class PointBoatRounds:
             sailor, w[keep], starts[ok][keep], ideal[keep], wind_mps, swing[ok][keep], log
         )
 
+    def __post_init__(self):
+        if self.from_start is None:
+            self.from_start = np.ones(self.n, bool)
+
     @property
     def n(self) -> int:
         return len(self.winds)
 
+    @property
+    def horizon_s(self) -> np.ndarray:
+        """[N] how long each run sails (s)."""
+        return np.where(self.from_start, HORIZON_FACTOR * self.ideal, SITE_HORIZON_S)
+
     def add_site_runs(self, points):
         """Adds runs from each of ``points`` ([S, 2], m), one in each of the runs' winds
         on the `SITE_WIND_STEP_DEG` grid, in place of those from sites there were."""
-        keep = self.starting()
+        keep = self.from_start
         winds = np.unique(self.winds[keep])
         winds = winds[np.isclose(np.mod(winds, SITE_WIND_STEP_DEG), 0.0)]
         w, site = (a.ravel() for a in np.meshgrid(winds, np.arange(len(points))))
         self.winds = np.concatenate([self.winds[keep], w])
         self.starts = np.vstack([self.starts[keep], np.asarray(points, float)[site]])
-        site_ideal = np.full(len(w), SITE_HORIZON_S / HORIZON_FACTOR)
-        self.ideal = np.concatenate([self.ideal[keep], site_ideal])
+        self.ideal = np.concatenate([self.ideal[keep], np.full(len(w), np.nan)])
         self.shift_deg = np.concatenate([self.shift_deg[keep], np.zeros(len(w))])
         self.from_start = np.concatenate([np.ones(int(keep.sum()), bool), np.zeros(len(w), bool)])
-
-    def starting(self) -> np.ndarray:
-        """[N] whether each run is one from the start."""
-        return np.ones(self.n, bool) if self.from_start is None else self.from_start
 
     def course(self, plan: Plan) -> K.Course:
         key = plan.points.tobytes()
@@ -158,7 +162,7 @@ class PointBoatRounds:
             lane_table,
             self.winds[rows],
             self.starts[rows],
-            HORIZON_FACTOR * self.ideal[rows],
+            self.horizon_s[rows],
             ctl,
             self.shift_deg[rows],
         )
@@ -176,7 +180,7 @@ class PointBoatRounds:
             [TIME_WEIGHT * runs.time_s / self.ideal[rows], HARD_COST],
             1.0 + PROGRESS_WEIGHT * left,
         )
-        return np.where(self.starting()[rows] | (runs.status == K.COLLIDED), cost, 0.0)
+        return np.where(self.from_start[rows] | (runs.status == K.COLLIDED), cost, 0.0)
 
     def run(self, plan: Plan, deadline: float) -> Plan:
         """The plan with the point boat's best heading changes; stops when a round keeps
@@ -245,7 +249,7 @@ class PointBoatRounds:
         """[(key, options, choice, runs)]: untried changes of one site's list (or, with
         ``pairs``, of the two cells a failed run spent most of its time in), each on the
         runs that visited its sites, up to `MAX_LANES` lanes."""
-        failed = np.where(self.starting(), runs.status != K.REACHED, runs.status == K.COLLIDED)
+        failed = np.where(self.from_start, runs.status != K.REACHED, runs.status == K.COLLIDED)
         t = np.where(plan.fixed[None, :], 0.0, runs.time_in)
         share = t / np.maximum(t.sum(axis=1, keepdims=True), 1e-9)
         blame = (share * failed[:, None]).T @ cost
@@ -273,7 +277,7 @@ class PointBoatRounds:
         return jobs
 
     def _say(self, plan: Plan, cost, runs: K.Runs, note: str):
-        start = self.starting()
+        start = self.from_start
         reached = int(np.sum(runs.status[start] == K.REACHED))
         lost = int(np.sum(runs.status[start] == K.COLLIDED))
         lost_sites = int(np.sum(runs.status[~start] == K.COLLIDED))
