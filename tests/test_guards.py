@@ -265,3 +265,35 @@ def test_a_design_search_judges_a_guarded_mission_as_it_writes_it(tmp_path, caps
     assert list(judged) == ran
     # judged without guards, the same lists collide
     assert (unguarded == "collision").sum() >= 3 > (judged == "collision").sum()
+
+
+def test_a_mission_from_scratch_with_a_guard_buffer_is_designed_with_guards(tmp_path):
+    # [guards] buffer_m in a mission without sites asks design for guards: its lists are
+    # judged with guards made with that buffer, and the mission it writes has them
+    from tests.campaign_files import tiny_campaign
+    from verify.design.command import _guarded, _write
+    from verify.design.search import Sailor, default_spacing, new_plan
+    from verify.engine.campaign import load_campaign
+
+    c = tiny_campaign(tmp_path / "in")
+    mission = tmp_path / "in" / "mission.toml"
+    text = mission.read_text()
+    mission.write_text(text[: text.index("[[sites]]")] + "\n[guards]\nbuffer_m = 80.0\n")
+    campaign = load_campaign(c, allow_no_sites=True)
+    cm = compile_mission(campaign.mission)
+    sailor = Sailor(cm)
+    points, _ = default_spacing(sailor, campaign, 150)
+    plan = _guarded(new_plan(sailor, points), sailor, campaign.mission)
+    assert plan.guards is not None and plan.guards.buffer_m == 80.0
+    guards = plan.guard_lists()
+    assert any(np.isfinite(g[1]).any() for g in guards)  # some heading can reach land
+    _write(tmp_path / "out", campaign, cm, plan, None, ["a test"], "a test")
+    written = load_mission(tmp_path / "out" / "mission.toml")
+    assert written.guard_buffer_m == 80.0
+    for site, (_, dist) in zip(written.sites, guards, strict=True):
+        want = None if not np.isfinite(dist).any() else tuple(dist)
+        assert site.guard_m == want
+    # without the buffer, no guards, as before
+    mission.write_text(text[: text.index("[[sites]]")])
+    bare = load_campaign(c, allow_no_sites=True).mission
+    assert _guarded(new_plan(sailor, points), sailor, bare).guards is None

@@ -180,13 +180,14 @@ def _write(out: Path, campaign, cm, plan, names, header, note):
 
 
 def _guarded(plan, sailor, mission):
-    """``plan`` judged and written with shore guards when the input ``mission`` has them:
+    """``plan`` judged and written with shore guards when the input ``mission`` has them
+    or asks for them (a ``[guards] buffer_m``, which a mission without sites may have):
     guards hold only for the list and margin they were made for, so each list the search
     tries gets its own (computed with the mission's [guards] buffer_m;
     `verify.design.guard`), and the mission's own lists keep the guards written for them."""
     from verify.design.guard import buffer_of
 
-    if any(s.guard_m is not None for s in mission.sites):
+    if mission.guard_buffer_m is not None or any(s.guard_m is not None for s in mission.sites):
         plan.guards = sailor.guard_book(plan.points, buffer_of(mission))
         plan.guards.keep(mission, plan.leaving_margins()[: len(mission.sites)])
     return plan
