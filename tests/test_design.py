@@ -488,6 +488,72 @@ def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monk
     assert 8 <= batches <= 11
 
 
+class _PilotJudge(_FakeJudge):
+    """A `_FakeJudge` whose costs change once it runs the pilot (`Search.focus_on`): the
+    training scenarios and the pilot's may disagree about a setting."""
+
+    campaign = None
+
+    def __init__(self, cost_of, pilot_cost_of):
+        from types import SimpleNamespace
+
+        super().__init__(cost_of)
+        self.pilot_cost_of, self.cols = pilot_cost_of, None
+        self.campaign = SimpleNamespace(seed=1)
+
+    def run(self, tables, scenarios, controller):
+        import numpy as np
+
+        res = super().run(tables, scenarios, controller)
+        if self.n == 16:  # the pilot's size in the test
+            res["cost"] = np.array([self.pilot_cost_of(c) for c in controller], float)
+        res["outcome"] = np.where(res["cost"] > 3.0, "timeout", "reached")
+        res["end_time_s"] = np.ones(len(controller))
+        return res
+
+    def focus(self, rows, weights):
+        self.n = len(rows)
+
+
+@pytest.mark.parametrize("pilot_likes_it", [False, True])
+def test_the_pilot_undoes_the_controller_rounds_last_setting_when_it_costs_more_there(
+    monkeypatch, pilot_likes_it
+):
+    """The controller round keeps a setting for a gain on 96 scenarios; the pilot's 512,
+    run side by side with and without the last setting it kept, decide whether it stays
+    (a Solent design kept keep_heading for a training gain and collided in 5 % of its
+    validation runs). A round that kept only one setting has no rival: nothing to undo."""
+    from verify.engine import campaign as C
+
+    def training(c):  # rudder gain 4 helps, then the sheet minimum helps a little more
+        return 5.0 - 2.0 * (c.get("rudder_gain") == 4.0) - 1.0 * (c.get("sheet_min") == 0.5)
+
+    def pilot(c):  # on the pilot the sheet minimum costs more, unless it does not
+        sheet = c.get("sheet_min") == 0.5
+        return 5.0 - 2.0 * (c.get("rudder_gain") == 4.0) + (-0.5 if pilot_likes_it else 1.0) * sheet
+
+    tries = ({"rudder_gain": 4.0}, {"sheet_min": 0.5})
+    judge = _PilotJudge(training, pilot)
+    # the pilot's columns: its scenarios are the judge's rows from then on
+    monkeypatch.setattr(C, "sample_columns", lambda c, ids: judge.__dict__.update(n=len(ids)))
+    monkeypatch.setattr(_FakeJudge, "n", 4)  # one try to a batch: one after the other
+    plan, search = _one_site_search(monkeypatch, tries, judge)
+    search.pilot, search.focused_size = 16, 8
+    best, _, _ = search._controller_round(plan)
+    assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
+    rival = search._without_last_setting(best)
+    assert rival.controller == {"rudder_gain": 4.0}
+    chosen, cost, _ = search.focus_on(best, rival)
+    want = best if pilot_likes_it else rival
+    assert chosen.controller == want.controller
+    assert list(cost) == [pilot(want.controller)] * 16
+    # one setting kept: no rival
+    plan, search = _one_site_search(monkeypatch, tries[:1], _PilotJudge(training, pilot))
+    best, _, _ = search._controller_round(plan)
+    assert best.controller == {"rudder_gain": 4.0}
+    assert search._without_last_setting(best) is None
+
+
 def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypatch):
     """The pilot (512 scenarios) only serves the heading rounds after it: started with
     less time left than the last round took, it carried the search past its budget (a
@@ -501,10 +567,10 @@ def test_no_pilot_is_run_when_the_controller_round_has_used_the_budget(monkeypat
         search.pilot = 512
         calls = []
 
-        def pilot(p, calls=calls, judge=judge):
+        def pilot(p, rival=None, calls=calls, judge=judge):
             calls.append(p)
             res = judge.run(None, [0] * judge.n, [{}])
-            return res["cost"], res
+            return p, res["cost"], res
 
         monkeypatch.setattr(search, "focus_on", pilot)
         monkeypatch.setattr(search, "training_part", lambda res: (res["cost"], res))
@@ -584,11 +650,11 @@ def test_the_first_heading_round_counts_its_slow_sample_and_the_sweeps_check(mon
         search.pilot = 512
         made = []
 
-        def pilot(p, judge=judge, search=search):
+        def pilot(p, rival=None, judge=judge, search=search):
             time.sleep(pace * judge.n)
             judge.evaluations += judge.n
             search._first_pace = 2.0  # what `focus_on` finds from the end times
-            return np.ones(judge.n), {}
+            return p, np.ones(judge.n), {}
 
         def heading_round(p, c, r, t, judge=judge, made=made):
             time.sleep(round_s)

@@ -398,7 +398,7 @@ def _repair_search(search, sailor, probe, points, given, names, m, log):
     from verify.design.search import new_plan
     from verify.design.sweep_rounds import where_failures_stay
 
-    cost, res = search.focus_on(probe)
+    _, cost, res = search.focus_on(probe)
     seed = search.judge.campaign.seed
     # kept: the sites the pilot's boats entered and none failed in (a site nobody
     # entered is untested, not ok)

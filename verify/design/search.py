@@ -372,6 +372,9 @@ class Search:
     point_boat: object = None
     point_boat_share: float = 0.1
     _n_train: int | None = None  # after `focus_on`, the judge's first rows train
+    # (the controller round's best before its last kept setting, that setting), when the
+    # round kept two or more: the pilot judges the last one again (`focus_on`)
+    _last_setting: tuple | None = None
     _pilot_rows: np.ndarray | None = None  # the pilot's rows of the training scenarios
     _held: tuple | None = None  # (plan, cost, results) on the held-out rows
     rounds: list = field(default_factory=list)
@@ -491,7 +494,10 @@ class Search:
             cost, res = self._timed(self.evaluate, plan)  # the pace of the rounds to come
             self._say("start", plan, cost)
         if pilot:
-            cost, res = self.training_part(self._timed(self.focus_on, plan)[1])
+            # the rival runs beside the plan only where both fit in the time left
+            rival = self._without_last_setting(plan) if self.time_left(2 * self.pilot) else None
+            plan, _, res = self._timed(self.focus_on, plan, rival)
+            cost, res = self.training_part(res)
         best = (cost, plan)
         tried: dict[int, set] = {}
         while self.time_left(self._round_runs()):
@@ -523,20 +529,37 @@ class Search:
         self.point_boat.rounds = []
         return out
 
-    def focus_on(self, plan: Plan):
+    def focus_on(self, plan: Plan, rival: Plan | None = None):
         """Run ``plan`` on a pilot of ``pilot`` scenarios (the search's seed) and train
         from then on on a stratified sample of them (`evaluate.focused_rows`): all the
         failures while they fit, and successes that stand for the rest. On a nearly safe
         mission a plain sample holds a handful of failures (Brest, 96 scenarios: about
         12, two of them in the south-west winds that fail most), too few to tell one
-        site's headings from another's. Returns (cost, results) of ``plan`` on the whole
-        pilot (`training_part` gives the sample's) and logs the pilot's figures."""
+        site's headings from another's. With a ``rival`` (the same plan under other
+        controller settings, `_without_last_setting`), both run side by side and the one
+        that costs less on the pilot goes on. Returns (the plan, its cost and results on
+        the whole pilot; `training_part` gives the sample's) and logs the pilot's figures."""
         from verify.engine.campaign import sample_columns
 
         judge = self.judge
         judge.cols = sample_columns(judge.campaign, np.arange(self.pilot))
         judge.weights = None
-        cost, res = self.evaluate(plan)
+        note = ""
+        if rival is None:
+            cost, res = self.evaluate(plan)
+        else:
+            (cost, res), (r_cost, r_res) = self.evaluate_side_by_side([plan, rival])
+            setting = _setting(self._last_setting[1])
+            n_lost = lambda r: int(np.isin(r["outcome"], HARD).sum())  # noqa: E731
+            if r_cost.sum() < cost.sum() - MIN_GAIN:
+                note = (
+                    f"; without {setting}, kept by the controller round: pilot cost "
+                    f"{r_cost.sum():.1f} against {cost.sum():.1f} ({n_lost(r_res)} lost "
+                    f"against {n_lost(res)}), so it is undone"
+                )
+                plan, cost, res = rival, r_cost, r_res
+            else:
+                note = f"; {setting} confirmed ({cost.sum():.1f} against {r_cost.sum():.1f})"
         failed = res["outcome"] != "reached"
         lost = np.isin(res["outcome"], HARD)
         rng = np.random.default_rng([judge.campaign.seed, self.pilot])
@@ -558,9 +581,26 @@ class Search:
                 f", {int(failed[rest[held]].sum())} and {int((~failed[rest[held]]).sum())} held out"
                 if len(held)
                 else ""
-            ),
+            )
+            + note,
         )
-        return cost, res
+        return plan, cost, res
+
+    def _without_last_setting(self, plan: Plan) -> Plan | None:
+        """``plan`` (its lists) under the controller round's settings before the last one
+        it kept, or None when it kept fewer than two. That one lowered the cost of 96
+        training scenarios least, and a collision rate of a few percent is a boat or two
+        there, whose training horizon (`command.TRAINING_HORIZON_FACTOR`) often ends the
+        beat before its boats reach the shore: a Solent design kept `keep_heading` 20 for
+        a gain of 5.7 (no training boat lost) and collided in 5.1 % of its validation runs
+        (20 of its 512 pilot runs)."""
+        if self._last_setting is None:
+            return None
+        before, _ = self._last_setting
+        rival = plan_copy(plan)
+        rival.controller = dict(before.controller)
+        rival.margin_cap, rival.geometry = before.margin_cap, before.geometry
+        return rival
 
     @property
     def focused(self) -> bool:
@@ -738,6 +778,8 @@ class Search:
                 k for k in np.argsort(totals, kind="stable") if totals[k] < out[0].sum() - MIN_GAIN
             ]
             if better:
+                kept_before = best is not plan
+                self._last_setting = (best, batch[better[0]]) if kept_before else None
                 best, out = trials[better[0]], outs[better[0]]
                 queue = [batch[k] for k in better[1:]] + queue
             kept = f"kept {_setting(batch[better[0]])}" if better else "none better"
