@@ -30,9 +30,11 @@ site does), several side by side in one batch, until they are all tried or
 rounds on the audit's deterministic sweep (``sweep``, `verify.design.sweep_rounds`).
 After them, a
 site whose failures no alternative list removes is split: a new site goes where its
-boats failed, with its own candidate lists (``allow_split``). The search stops at its
-deadline (it starts no round that a round as long as the last would carry past it) or
-when nothing is left to try.
+boats failed, with its own candidate lists (``allow_split``). The pilot that the noisy
+heading rounds train on (`Search.focus_on`) also judges the controller round's last kept
+setting again, beside the same lists without it (`Search._without_last_setting`). The
+search stops at its deadline (it starts no round that a round as long as the last would
+carry past it) or when nothing is left to try.
 """
 
 from __future__ import annotations
