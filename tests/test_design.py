@@ -498,14 +498,14 @@ class _PilotJudge(_FakeJudge):
         from types import SimpleNamespace
 
         super().__init__(cost_of)
-        self.pilot_cost_of, self.cols = pilot_cost_of, None
+        self.pilot_cost_of, self.cols, self.piloting = pilot_cost_of, None, False
         self.campaign = SimpleNamespace(seed=1)
 
     def run(self, tables, scenarios, controller):
         import numpy as np
 
         res = super().run(tables, scenarios, controller)
-        if self.n == 16:  # the pilot's size in the test
+        if self.piloting:
             res["cost"] = np.array([self.pilot_cost_of(c) for c in controller], float)
         res["outcome"] = np.where(res["cost"] > 3.0, "timeout", "reached")
         res["end_time_s"] = np.ones(len(controller))
@@ -535,7 +535,8 @@ def test_the_pilot_undoes_the_controller_rounds_last_setting_when_it_costs_more_
     tries = ({"rudder_gain": 4.0}, {"sheet_min": 0.5})
     judge = _PilotJudge(training, pilot)
     # the pilot's columns: its scenarios are the judge's rows from then on
-    monkeypatch.setattr(C, "sample_columns", lambda c, ids: judge.__dict__.update(n=len(ids)))
+    pilot_cols = lambda c, ids: judge.__dict__.update(n=len(ids), piloting=True)  # noqa: E731
+    monkeypatch.setattr(C, "sample_columns", pilot_cols)
     monkeypatch.setattr(_FakeJudge, "n", 4)  # one try to a batch: one after the other
     plan, search = _one_site_search(monkeypatch, tries, judge)
     search.pilot, search.focused_size = 16, 8
