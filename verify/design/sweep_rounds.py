@@ -114,12 +114,13 @@ class SweepRounds:
         return cost + (extra if w is None else extra * w[res["row"]])
 
     def _say(self, started: float, cost, res, note: str):
-        reached = int(np.sum(res["outcome"] == "reached"))
+        reached, lost = _counts(res)
         self.rounds.append(
             {
                 "phase": "sweep",
                 "elapsed_s": round(time.monotonic() - started, 1),
                 "reached": reached,
+                "lost": lost,
                 "runs": len(cost),
                 "evaluations": self.judge.evaluations,
                 "note": note,
@@ -127,7 +128,7 @@ class SweepRounds:
         )
         self.log(
             f"design: sweep: {reached} of {len(cost)} deterministic runs reach the target, "
-            f"{self.judge.evaluations} scenario runs{'; ' + note if note else ''}"
+            f"{lost} lost, {self.judge.evaluations} scenario runs{'; ' + note if note else ''}"
         )
 
     def run(self, plan: Plan, deadline: float) -> Plan:
