@@ -112,6 +112,10 @@ MAX_LANES = 512  # lanes of one batch of alternatives (several compiled sizes co
 # 0.2729 a scenario) and doubled the collisions on the validation seed (41 against 22 of
 # 2048, arrival the same).
 MIN_GAIN = 0.5
+# a heading round's runs are reckoned this much longer than their estimate: a round's
+# pace varies with the scenarios its changes run again (a Kiel Fjord design's first
+# heading round, reckoned to fit in the 4.4 minutes left, ended 0.3 minutes late)
+ROUND_SLACK = 1.2
 ALTERNATIVES = 6  # candidate lists kept per site
 TARGETED = 3  # lists best in the winds where a site's boats fail, added by the sweep rounds
 
@@ -461,14 +465,14 @@ class Search:
         that many runs of the last round (a 15-minute design of the Solent started its
         first heading round with 2.7 minutes left, reckoned at 896 runs of the pilot's
         pace, 140 s: its 896 runs took 300 s, the sweep's check 140 more, and the search
-        ended 3.6 minutes late)."""
+        ended 3.6 minutes late); all of it times `ROUND_SLACK`."""
         if self._heading_runs:
-            return self._heading_runs
+            return int(math.ceil(ROUND_SLACK * self._heading_runs))
         runs = MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
         runs *= self._first_pace
         if self.sweep is not None and self.last_round_s > 0:
             runs += self.sweep.full_s * self.last_round_runs / self.last_round_s
-        return int(math.ceil(runs))
+        return int(math.ceil(ROUND_SLACK * runs))
 
     def run(self, plan: Plan) -> Plan:
         """The best plan evaluated (on every training scenario): a split is kept for the
