@@ -625,6 +625,26 @@ def test_the_first_heading_round_is_judged_by_the_runs_it_will_make(monkeypatch)
         assert time.monotonic() - t0 < budget_s
 
 
+def test_a_heading_round_that_fits_only_at_its_estimated_pace_is_not_started(monkeypatch):
+    """A round's pace varies with what its changes run again (a Kiel Fjord design's first
+    heading round, reckoned to fit in the 4.4 minutes left, ended 0.3 minutes late): a
+    round is started only where its estimate with `ROUND_SLACK` to spare fits."""
+    import time
+
+    from verify.design import search as S
+
+    judge = _FakeJudge(lambda c: 1.0)
+    _, search = _one_site_search(monkeypatch, (), judge)
+    search._heading_runs = search.last_round_runs = 1000
+    search.last_round_s = 10.0  # so the next round is reckoned at 10 s
+    between = 0.5 * (1.0 + S.ROUND_SLACK) * 10.0
+    search.deadline = time.monotonic() + between
+    assert search.time_left(search._heading_runs)  # it would fit at the estimate exactly
+    assert not search.time_left(search._round_runs())
+    search.deadline = time.monotonic() + 1.1 * S.ROUND_SLACK * 10.0
+    assert search.time_left(search._round_runs())
+
+
 def test_the_first_heading_round_counts_its_slow_sample_and_the_sweeps_check(monkeypatch):
     """The heading rounds train on the pilot's failures, which run to their horizon, and
     a change is then checked on the deterministic sweep: reckoned at the pilot's pace
