@@ -420,9 +420,13 @@ class _FakeJudge:
 
         self.cm = SimpleNamespace(mission=SimpleNamespace(controller=ControllerParams()))
         self.cost_of, self.delay = cost_of, delay
-        self.evaluations = self.batches = 0
+        self.evaluations = 0
         self.seen = []  # the controller settings run
         self.starts = []  # time.monotonic() at which each batch began
+
+    @property
+    def batches(self) -> int:
+        return len(self.starts)
 
     def run(self, tables, scenarios, controller):
         import time
@@ -432,7 +436,6 @@ class _FakeJudge:
         self.starts.append(time.monotonic())
         time.sleep(self.delay)
         self.evaluations += len(scenarios)
-        self.batches += 1
         self.seen += [c for c in controller if c not in self.seen]
         return {"cost": np.array([self.cost_of(c) for c in controller], float)}
 
@@ -811,10 +814,12 @@ class _RowJudge(_FakeJudge):
     n = 8
 
     def run(self, tables, scenarios, controller):
+        import time
+
         import numpy as np
 
+        self.starts.append(time.monotonic())
         self.evaluations += len(scenarios)
-        self.batches += 1
         cost = np.array(
             [self.cost_of(t[0][0, 0], r) for t, r in zip(tables, scenarios, strict=True)]
         )
