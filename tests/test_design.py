@@ -458,7 +458,7 @@ def _one_site_search(monkeypatch, tries, judge, budget_s=60.0):
 
 
 def _controller_round_of_many_tries(monkeypatch, batches: int, delay: float, budget_s: float):
-    """(seconds, batches run, when each began in seconds from the search's start) of a
+    """(seconds, when each batch began in seconds from the search's start) of a
     controller round with more tries than its budget holds: settings that need no
     geometry (a margin try needs the mission's), each batch ``delay`` seconds, none
     helps."""
@@ -472,29 +472,29 @@ def _controller_round_of_many_tries(monkeypatch, batches: int, delay: float, bud
     plan, search = _one_site_search(monkeypatch, tries, judge, budget_s=budget_s)
     t0 = time.monotonic()
     search._controller_round(plan)
-    return time.monotonic() - t0, judge.batches, [t - search.started for t in judge.starts]
+    return time.monotonic() - t0, [t - search.started for t in judge.starts]
 
 
 def test_the_search_starts_no_round_that_would_carry_it_past_its_deadline(monkeypatch):
-    seconds, batches, _ = _controller_round_of_many_tries(monkeypatch, 10, 0.3, 0.75)
+    seconds, starts = _controller_round_of_many_tries(monkeypatch, 10, 0.3, 0.75)
     # two batches fit (0.6 s); a third would end at 0.9 s: it is not started (before, it
     # was, and the search ended 0.15 s late)
     assert seconds < 0.75
-    assert batches == 2
+    assert len(starts) == 2
 
 
 def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monkeypatch):
     """With more tries than the budget holds, the controller's round starts no batch past
     ``controller_share`` of it (a 15-minute design of a 145-site coast once spent all of
     it on four batches of controller tries and never judged a heading)."""
-    seconds, batches, starts = _controller_round_of_many_tries(monkeypatch, 40, 0.2, 4.0)
+    seconds, starts = _controller_round_of_many_tries(monkeypatch, 40, 0.2, 4.0)
     # batches of 0.2 s: the last one starts before 2 s (half the budget) and the round
     # ends soon after, 11 batches at most; without the share, 19 until the deadline. The
     # starts, not the round's length, are what the share bounds (on a loaded machine a
     # batch of 0.2 s takes longer, and the round with it)
     assert starts[-1] < 0.5 * 4.0
     assert seconds < 0.5 * 4.0 + 3 * 0.2
-    assert 5 <= batches <= 11
+    assert 5 <= len(starts) <= 11
 
 
 class _PilotJudge(_FakeJudge):

@@ -467,11 +467,12 @@ class Search:
         pace, 140 s: its 896 runs took 300 s, the sweep's check 140 more, and the search
         ended 3.6 minutes late); all of it times `ROUND_SLACK`."""
         if self._heading_runs:
-            return int(math.ceil(ROUND_SLACK * self._heading_runs))
-        runs = MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
-        runs *= self._first_pace
-        if self.sweep is not None and self.last_round_s > 0:
-            runs += self.sweep.full_s * self.last_round_runs / self.last_round_s
+            runs = self._heading_runs
+        else:
+            runs = MAX_LANES + 2 * len(self.training_rows()) + len(self.holdout_rows())
+            runs *= self._first_pace
+            if self.sweep is not None and self.last_round_s > 0:
+                runs += self.sweep.full_s * self.last_round_runs / self.last_round_s
         return int(math.ceil(ROUND_SLACK * runs))
 
     def run(self, plan: Plan) -> Plan:
