@@ -85,11 +85,12 @@ paper's literal controller stays available as ``[controller] preset = "paper"``)
   And at a heading change (a new site, or a failed check) a heading less than
   ``irons_skip`` (30 deg) from the estimate is skipped: the next one in the list's order
   is taken, unless every heading of the site is that near. ``irons_memory`` 0 turns all
-  three off. With ``irons_tack`` (off by default) the long way round is taken only after
+  three off. With ``irons_tack`` 1 (0 by default) the long way round is taken only after
   a failed tack: a stall while the compass was still off the target (the boat turned
   toward it and lost its way in the wind), for ``irons_memory`` seconds; until then a
   turn across the estimate goes the short way, a tack, which loses less ground where the
-  boat has the speed to carry through the wind.
+  boat has the speed to carry through the wind. With 2 it is never taken: the estimate
+  only skips headings and bears the boat away (a gybe costs the most in a narrow beat).
 * Bracketing the wind (``irons_spread``, off by default): a stalled bow says only that
   the wind lies within ``irons_spread`` of it. While the estimate is known, a new stall's
   arc is intersected with the estimate's and the estimate is the middle of the overlap
@@ -260,7 +261,9 @@ class ControllerParams(NamedTuple):
     fast_memory: float = 600.0  # time constant of that best speed's fading (s, > 0)
     resume: float = 0.0  # 1: back in the site just left, take the heading held there; 0: off
     keep_heading: float = 0.0  # a new site listing a working heading this near keeps it (rad)
-    irons_tack: float = 0.0  # 1: after a stall, tack first, gybe only after a failed tack; 0: off
+    # turns across the wind's estimate: 0 the long way round (a gybe), 1 a tack first and a
+    # gybe only after a failed one, 2 always the short way (a tack)
+    irons_tack: float = 0.0
     dead_reckon: float = 0.0  # 1: without a fix, carry the position on by compass and speed; 0: off
 
 
@@ -700,11 +703,12 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     upwind_age = jnp.where(no_way, 0.0, cs.upwind_age + dt).astype(cs.upwind_age.dtype)
     known = upwind_age < cp.irons_memory
     # no way on while still turning toward the target: the boat could not tack through
-    # the wind; with irons_tack its next turns across the estimate go the long way round
-    # (gybes) only after such a failure, without it always while the estimate is known
+    # the wind; with irons_tack 1 its next turns across the estimate go the long way round
+    # (gybes) only after such a failure, with 0 always while the estimate is known, with
+    # 2 never
     failed_tack = no_way & (jnp.abs(wrap_pi(old_target - r.compass)) > cp.sail_on_course)
     tack_age = jnp.where(failed_tack, 0.0, cs.tack_age + dt).astype(cs.tack_age.dtype)
-    gybing = known & ((cp.irons_tack <= 0.0) | (tack_age < cp.irons_memory))
+    gybing = known & (cp.irons_tack < 2.0) & ((cp.irons_tack <= 0.0) | (tack_age < cp.irons_memory))
     clear = r.compass_ok & (jnp.abs(wrap_pi(r.compass - upwind)) > cp.irons_clear)
     bearing_away = (no_way | cs.bearing_away) & (upwind_age < cp.stall_window) & ~clear
     bearing_away = bearing_away & (cp.irons_memory > 0.0)

@@ -445,6 +445,7 @@ def controller_step(c, r, table, cp, dt):
         d = _wrap(c["upwind"] - r["compass"])
         if (
             c["upwind_age"] < cp["irons_memory"]
+            and cp["irons_tack"] < 2.0
             and (cp["irons_tack"] <= 0.0 or c["tack_age"] < cp["irons_memory"])
             and d * error >= 0.0
             and abs(d) <= abs(error)

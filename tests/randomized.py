@@ -256,7 +256,7 @@ def random_batch(rng, n, lookup: Lookup, dtype=np.float64):
     )
     cp = cp._replace(
         keep_heading=f(np.where(u(0, 1) < 0.3, 0.0, u(0.0, 1.0))),
-        irons_tack=f(rng.choice([0.0, 1.0], n)),
+        irons_tack=f(rng.choice([0.0, 1.0, 2.0], n)),
     )
     # drawn last, likewise: dead reckoning from a position near the boat's
     cp = cp._replace(dead_reckon=f(rng.choice([0.0, 1.0], n)))

@@ -270,11 +270,14 @@ def _rudder_across_the_wind(cp, tack_age):
     return float(o.commands.rudder) / float(cp.rudder_max)
 
 
-def test_a_turn_across_the_wind_gybes_or_tacks_first_with_irons_tack():
+def test_a_turn_across_the_wind_gybes_tacks_first_or_always_tacks_with_irons_tack():
     assert _rudder_across_the_wind(IRONS, math.inf) == 1.0  # the long way: a gybe
     tack_first = IRONS._replace(irons_tack=F(1.0))
     assert _rudder_across_the_wind(tack_first, math.inf) == -1.0  # a tack
     assert _rudder_across_the_wind(tack_first, 10.0) == 1.0  # after a failed tack: a gybe
+    always = IRONS._replace(irons_tack=F(2.0))
+    assert _rudder_across_the_wind(always, math.inf) == -1.0
+    assert _rudder_across_the_wind(always, 10.0) == -1.0  # a tack, even after a failed one
 
 
 def test_a_stall_while_still_turning_to_the_target_is_a_failed_tack():

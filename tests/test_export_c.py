@@ -69,6 +69,10 @@ SETTINGS = {
         fast_memory=300.0,
         resume=1.0,
     ),
+    # an estimate of the wind that never sends a turn the long way round
+    "active, always tacking": dict(
+        site_margin=0.0, stall_speed=3.0, irons_memory=600.0, irons_tack=2.0
+    ),
     # sites with a hysteresis of their own, the others the controller's (none at all)
     "own margins": dict(site_margin=0.0),
     # every heading with its shore guard (`verify.design.guard`), an estimate of the wind,

@@ -154,6 +154,11 @@ BAD_CASES = {
         "controller.resume_heading",
         "must be 0 (off) or 1 (on), got 0.5",
     ),
+    "a level not offered": (
+        dict(edit=("[start]", "[controller]\nirons_tack = 1.5\n\n[start]")),
+        "controller.irons_tack",
+        "must be one of 0, 1, 2, got 1.5",
+    ),
     "unknown controller key": (
         dict(edit=("[start]", "[controller]\ngain = 2\n\n[start]")),
         "controller.gain",

@@ -449,7 +449,7 @@ void sv_step(sv_state *s, const sv_sensors *in, float dt, sv_commands *out)
     float integral = restart ? 0.0f : c.rudder_i;
     if (in->compass_ok && site >= 0) {
         const float d = wrap_pi(s->upwind - in->compass);
-        const int away = s->upwind_age < SV_IRONS_MEMORY
+        const int away = s->upwind_age < SV_IRONS_MEMORY && SV_IRONS_TACK < 2.0f
             && (SV_IRONS_TACK <= 0.0f || s->tack_age < SV_IRONS_MEMORY)
             && d * error >= 0.0f
             && fabsf(d) <= fabsf(error) && fabsf(error) > SV_SAIL_ON_COURSE;

@@ -61,7 +61,11 @@ CONTROLLER_TRIES = (
     # everywhere.
     {"sweep_stop": 0.5},  # the sweep ends past the best sheet (keeps way on close-hauled)
     {"sheet_min": math.radians(25.0)},
-    {"irons_memory": 600.0},  # out of irons by the wind's estimate (helps in open water)
+    # out of irons by the wind's estimate, never turning the long way round (a gybe loses
+    # ground on a beat): from-scratch designs of Kiel, the Solent and Marseille, 1,024
+    # validation scenarios each, 60.7 -> 64.3 %, 83.0 -> 88.2 % and 86.3 -> 90.6 %
+    # arrival against no estimate; gybing whenever it is known, Kiel 56.1 %
+    {"irons_memory": 600.0, "irons_tack": 2.0},
     # a site margin of 40 m before the sites' own margins, which are never narrower than
     # the controller's: those near the shore then keep 40 m rather than the default 15 m,
     # which GPS noise along an edge crosses
@@ -96,6 +100,8 @@ CONTROLLER_TRIES = (
     # mission with its lists made safe, 89.7 % arrival against 88.3 % and no collisions;
     # on lists with headings that reach land, the beats it keeps going end on the shore)
     {"irons_memory": 600.0, "irons_tack": 1.0},
+    # gybe whenever the estimate is known (helped in open water before the tacks above)
+    {"irons_memory": 600.0, "irons_tack": 0.0},
     # a beat holds its tack across cells (on open water with flank sites it more than
     # doubled the arrivals in a head wind; on lists not made for it, collisions)
     {"keep_heading": math.radians(20.0)},

@@ -23,6 +23,7 @@ from model.angles import bearing_to_math, deg_to_rad, rad_to_deg, wind_from_to_p
 from verify.errors import InputError
 from verify.missions.mission import (
     CONTROLLER_KEYS,
+    LEVELS,
     SWITCHES,
     Mission,
     load_mission,
@@ -310,6 +311,9 @@ def load_campaign(
                 raise ctrl.error(key, "must be whole numbers")
             if key in SWITCHES and (d.kind == "uniform" or set(d.values) - {0.0, 1.0}):
                 raise ctrl.error(key, "must be 0 (off), 1 (on) or {choice = [0, 1]}")
+            if key in LEVELS and (d.kind == "uniform" or set(d.values) - set(LEVELS[key])):
+                levels = ", ".join(f"{x:g}" for x in LEVELS[key])
+                raise ctrl.error(key, f"must be one of {levels} or a choice of them")
             dists[f"ctrl_{key}"] = d
     for t in (*tables.values(), ctrl):
         t.done()

@@ -71,10 +71,11 @@ CONTROLLER_KEYS = {
     "fast_memory_s": ("fast_memory", _same, dict(min=0.0, min_open=True)),
     "resume_heading": ("resume", _same, dict(min=0.0, max=1.0)),
     "keep_heading_deg": ("keep_heading", _deg, dict(min=0.0, max=180.0)),
-    "irons_tack": ("irons_tack", _same, dict(min=0.0, max=1.0)),
+    "irons_tack": ("irons_tack", _same, dict(min=0.0, max=2.0)),
     "dead_reckoning": ("dead_reckon", _same, dict(min=0.0, max=1.0)),
 }
-SWITCHES = {"resume_heading", "irons_tack", "dead_reckoning"}  # keys that are 0 (off) or 1 (on)
+SWITCHES = {"resume_heading", "dead_reckoning"}  # keys that are 0 (off) or 1 (on)
+LEVELS = {"irons_tack": (0.0, 1.0, 2.0)}  # keys that take one of a few values
 PRESETS = ("sailverify", "paper")
 KINDS = ("voronoi", "line_following")
 # The line follower's settings ([line_following]): key -> (parameter, conversion, bounds).
@@ -458,6 +459,9 @@ def _controller(t: Table) -> tuple[ControllerParams, str]:
             v = t.number(key, **bounds)
         if key in SWITCHES and v not in (None, 0.0, 1.0):
             raise t.error(key, f"must be 0 (off) or 1 (on), got {v:g}")
+        if key in LEVELS and v not in (None, *LEVELS[key]):
+            levels = ", ".join(f"{x:g}" for x in LEVELS[key])
+            raise t.error(key, f"must be one of {levels}, got {v:g}")
         if v is not None:
             values[param] = conv(v)
     t.done()
