@@ -244,6 +244,10 @@ def test_each_outcome_from_a_purpose_built_scenario(outcome, kw, tmp_path):
             ("[compass]", "[controller]\nresume_heading = [0.0, 1.0]\n\n[compass]"),
             "controller.resume_heading",
         ),
+        (
+            ("[compass]", "[controller]\nirons_tack = { choice = [0.0, 3.0] }\n\n[compass]"),
+            "controller.irons_tack",
+        ),
     ],
 )
 def test_bad_campaign_gives_one_line(edit, field, tmp_path, capsys):

@@ -24,8 +24,8 @@ from verify.errors import InputError
 from verify.missions.mission import (
     CONTROLLER_KEYS,
     LEVELS,
-    SWITCHES,
     Mission,
+    levels_text,
     load_mission,
     nearest_site,
 )
@@ -309,11 +309,8 @@ def load_campaign(
         if d is not None:
             if key == "sweep_n" and any(v != int(v) for v in d.values):
                 raise ctrl.error(key, "must be whole numbers")
-            if key in SWITCHES and (d.kind == "uniform" or set(d.values) - {0.0, 1.0}):
-                raise ctrl.error(key, "must be 0 (off), 1 (on) or {choice = [0, 1]}")
             if key in LEVELS and (d.kind == "uniform" or set(d.values) - set(LEVELS[key])):
-                levels = ", ".join(f"{x:g}" for x in LEVELS[key])
-                raise ctrl.error(key, f"must be one of {levels} or a choice of them")
+                raise ctrl.error(key, f"must be {levels_text(key)}, or a choice of them")
             dists[f"ctrl_{key}"] = d
     for t in (*tables.values(), ctrl):
         t.done()

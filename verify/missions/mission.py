@@ -74,8 +74,18 @@ CONTROLLER_KEYS = {
     "irons_tack": ("irons_tack", _same, dict(min=0.0, max=2.0)),
     "dead_reckoning": ("dead_reckon", _same, dict(min=0.0, max=1.0)),
 }
-SWITCHES = {"resume_heading", "dead_reckoning"}  # keys that are 0 (off) or 1 (on)
-LEVELS = {"irons_tack": (0.0, 1.0, 2.0)}  # keys that take one of a few values
+# keys that take one of a few values: the switches 0 (off) or 1 (on), and the levels
+SWITCH = (0.0, 1.0)
+LEVELS = {"resume_heading": SWITCH, "dead_reckoning": SWITCH, "irons_tack": (0.0, 1.0, 2.0)}
+
+
+def levels_text(key: str) -> str:
+    """What a key of LEVELS may be, for an error message."""
+    if LEVELS[key] == SWITCH:
+        return "0 (off) or 1 (on)"
+    return "one of " + ", ".join(f"{x:g}" for x in LEVELS[key])
+
+
 PRESETS = ("sailverify", "paper")
 KINDS = ("voronoi", "line_following")
 # The line follower's settings ([line_following]): key -> (parameter, conversion, bounds).
@@ -457,11 +467,8 @@ def _controller(t: Table) -> tuple[ControllerParams, str]:
             v = t.integer(key, min=2, max=1000)
         else:
             v = t.number(key, **bounds)
-        if key in SWITCHES and v not in (None, 0.0, 1.0):
-            raise t.error(key, f"must be 0 (off) or 1 (on), got {v:g}")
         if key in LEVELS and v not in (None, *LEVELS[key]):
-            levels = ", ".join(f"{x:g}" for x in LEVELS[key])
-            raise t.error(key, f"must be one of {levels}, got {v:g}")
+            raise t.error(key, f"must be {levels_text(key)}, got {v:g}")
         if v is not None:
             values[param] = conv(v)
     t.done()
