@@ -96,6 +96,8 @@ def test_verdicts():
     rows = [(i, "reached", 0, 10.0, 0.0, 0.0) for i in range(1000)]
     table, _ = site_table(_frame(rows), pd.DataFrame(), ["a", "b"], settings)
     assert table.iloc[0].verdict == "ok" and table.iloc[1].entered == 0
+    # no boat entered b: nothing is known of it, which is not a marginal rate
+    assert table.iloc[1].verdict == "untested"
 
 
 def test_a_site_entered_only_by_an_attributed_failure_has_a_finite_row():

@@ -17,7 +17,8 @@ Attribution of a failure to a site (documented rule):
 A site's failure rate is its attributed failures over the scenarios that entered it
 (spent any time in its cell). Verdict: ``unsafe`` when any collision is attributed to it
 or the lower bound of its failure rate is above the threshold, ``marginal`` when only the
-upper bound is, ``ok`` otherwise.
+upper bound is, ``untested`` when no scenario entered it (its bounds are 0 and 1: nothing
+is known of it), ``ok`` otherwise.
 """
 
 from __future__ import annotations
@@ -150,6 +151,14 @@ def _per_site(owner, selected, n_sites) -> np.ndarray:
     return np.bincount(owner[selected & (owner >= 0)], minlength=n_sites)[:n_sites]
 
 
+def _verdict(entered: int, collisions: int, lo: float, hi: float, threshold: float) -> str:
+    if collisions > 0 or lo > threshold:
+        return "unsafe"
+    if entered == 0:
+        return "untested"
+    return "marginal" if hi > threshold else "ok"
+
+
 def site_table(df, tracks, names, settings, switches=None, last=None, times=None):
     """Per-site statistics and verdicts (one row per site, in order), and each scenario's
     site (`attribute`). ``switches``: heading switches per site, ``last``: the timeouts'
@@ -173,9 +182,7 @@ def site_table(df, tracks, names, settings, switches=None, last=None, times=None
     rows = []
     for i, name in enumerate(names):
         n, k, collisions = int(entered[i]), int(failures[i]), int(by["collision"][i])
-        verdict = (
-            "unsafe" if collisions > 0 or lo[i] > thr else ("marginal" if hi[i] > thr else "ok")
-        )
+        verdict = _verdict(n, collisions, lo[i], hi[i], thr)
         rows.append(
             {
                 "site": i,
@@ -326,6 +333,7 @@ def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
         )
     unsafe = sites.loc[sites["verdict"] == "unsafe", "name"].tolist()
     marginal = sites.loc[sites["verdict"] == "marginal", "name"].tolist()
+    untested = sites.loc[sites["verdict"] == "untested", "name"].tolist()
     summary = {
         "campaign": manifest["campaign"]["name"],
         "campaign_sha256": manifest["campaign"]["sha256"],
@@ -336,6 +344,7 @@ def analyze(folder, overrides=None, loaded: Loaded | None = None) -> dict:
         "verdict": "unsafe" if unsafe else ("marginal" if marginal else "ok"),
         "unsafe_sites": unsafe,
         "marginal_sites": marginal,
+        "untested_sites": untested,
         "outcomes": {
             r.outcome: {
                 "count": int(r.count),
