@@ -497,6 +497,30 @@ def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monk
     assert 5 <= len(starts) <= 11
 
 
+def test_a_try_that_helps_only_beside_a_later_one_gets_a_second_pass(monkeypatch):
+    """Coordinate descent over the controller's settings: a try judged (and not kept)
+    before another was kept is judged again on top of it once the queue is empty."""
+
+    def cost(c):  # the sheet minimum helps only with the rudder gain, which comes last
+        gain = c.get("rudder_gain") == 4.0
+        return 5.0 - 2.0 * gain - 1.0 * (gain and c.get("sheet_min") == 0.5)
+
+    tries = (
+        {"sheet_min": 0.5},
+        {"check_grace": 60.0},
+        {"check_window": 20.0},
+        {"rudder_gain": 4.0},
+    )
+    judge = _FakeJudge(cost)  # the first batch: the plan and the first three tries
+    plan, search = _one_site_search(monkeypatch, tries, judge)
+    best, out, _ = search._controller_round(plan)
+    assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
+    assert list(out) == [2.0] * judge.n
+    # the second pass tried the three again, each once, and nothing more
+    on_top = {tuple(sorted(c.items())) for c in judge.seen if c.get("rudder_gain") == 4.0}
+    assert len(on_top) == 4
+
+
 class _PilotJudge(_FakeJudge):
     """A `_FakeJudge` whose costs change once it runs the pilot (`Search.focus_on`): the
     training scenarios and the pilot's may disagree about a setting."""
@@ -551,6 +575,11 @@ def test_the_pilot_undoes_the_controller_rounds_last_setting_when_it_costs_more_
     search.pilot, search.focused_size = 16, 8
     best, _, _ = search._controller_round(plan)
     assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
+    # design.json says what each try scored, the ones not kept too
+    tried = [t for r in search.rounds for t in r.get("tries", [])]
+    # (both alone in the first batch, then the sheet minimum again on top of the gain)
+    assert [t["score"] for t in tried] == [3.0, 4.0, 2.0]
+    assert tried[0]["setting"] == "rudder_gain = 4" and "sheet_min_deg" in tried[2]["setting"]
     rival = search._without_last_setting(best)
     assert rival.controller == {"rudder_gain": 4.0}
     chosen, cost, _ = search.focus_on(best, rival)
@@ -725,8 +754,10 @@ def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps
     best, cost, _ = search._controller_round(plan)
     assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
     assert list(cost) == [2.0] * _FakeJudge.n
-    # the start and three tries in the first batch; the sheet's again, and the sweep's
-    assert judge.batches == 2 and judge.evaluations == 6 * _FakeJudge.n
+    # the start and three tries in the first batch; the sheet's again, and the sweep's;
+    # then the second pass, on top of both: the gain of 2 (tried on the plan) and the
+    # sweep's early end (tried before the sheet minimum was kept)
+    assert judge.batches == 3 and judge.evaluations == 8 * _FakeJudge.n
     assert same not in judge.seen
 
 

@@ -424,11 +424,16 @@ class Search:
             for k in range(len(plans))
         ]
 
-    def _say(self, phase: str, plan: Plan, cost, note: str = ""):
-        left = max(0.0, self.deadline - time.monotonic())
+    def _score(self, cost) -> float:
+        """Mean cost per scenario of the population the training scenarios stand for."""
         weights = self.judge.weights
         total = len(cost) if weights is None else float(weights[self.training_rows()].sum())
-        score = float(np.sum(cost)) / total
+        return float(np.sum(cost)) / total
+
+    def _say(self, phase: str, plan: Plan, cost, note: str = "", **record):
+        """Log a round's progress line and keep it (and ``record``) for design.json."""
+        left = max(0.0, self.deadline - time.monotonic())
+        score = self._score(cost)
         self.rounds.append(
             {
                 "phase": phase,
@@ -437,6 +442,7 @@ class Search:
                 "evaluations": self.judge.evaluations,
                 "sites": len(plan.points),
                 "note": note,
+                **record,
             }
         )
         self.log(
@@ -765,13 +771,21 @@ class Search:
         `evaluate_side_by_side`; the first batch also evaluates the plan as it came).
         Of a batch, the try that lowers the total cost most (by over MIN_GAIN) is kept;
         the others that lowered it are tried again, on top of it, in the next batch; the
-        rest are dropped. A ``margin_cap`` try gives every site its own margin, the widest its
-        headings allow (`layout.Margins`) up to the cap. Returns (plan, cost, results)."""
+        rest wait for a second pass, once the queue is empty, on top of what was kept
+        after them (a setting may help only beside another). A ``margin_cap`` try gives
+        every site its own margin, the widest its headings allow (`layout.Margins`) up to
+        the cap. Returns (plan, cost, results)."""
         per_batch = max(1, MAX_LANES // self.judge.n)
         queue = list(CONTROLLER_TRIES)
         best, out = plan, None
+        waiting, second_pass = [], False  # (a try not kept, the best it was tried on)
         until = self.started + self.controller_share * (self.deadline - self.started)
-        while queue and (out is None or (self.time_left() and time.monotonic() < until)):
+        while (queue or not second_pass) and (
+            out is None or (self.time_left() and time.monotonic() < until)
+        ):
+            if not queue:  # the second pass: only those tried before something was kept
+                queue, second_pass = [e for e, on in waiting if on is not best], True
+                continue
             batch = []
             while queue and len(batch) + (out is None) < per_batch:
                 extra = queue.pop(0)
@@ -780,6 +794,7 @@ class Search:
             if not batch and out is not None:
                 break
             trials = [self._with_setting(best, extra) for extra in batch]
+            tried_on = best
             if out is None:
                 start, *outs = self._timed(self.evaluate_side_by_side, [plan, *trials])
                 self._say("start", plan, start[0])
@@ -795,8 +810,16 @@ class Search:
                 self._last_setting = (best, batch[better[0]]) if kept_before else None
                 best, out = trials[better[0]], outs[better[0]]
                 queue = [batch[k] for k in better[1:]] + queue
+            waiting += [(e, tried_on) for k, e in enumerate(batch) if k not in better]
             kept = f"kept {_setting(batch[better[0]])}" if better else "none better"
-            self._say("controller", best, out[0], f"tried {len(batch)} side by side, {kept}")
+            # each try's score, so that design.json says what lost and by how much
+            tries = [
+                {"setting": _setting(e), "score": round(self._score(c), 4)}
+                for e, (c, _) in zip(batch, outs, strict=True)
+            ]
+            self._say(
+                "controller", best, out[0], f"tried {len(batch)} side by side, {kept}", tries=tries
+            )
         if best is plan:
             self._say("controller", plan, out[0], "kept the controller's settings")
             return plan, *out
