@@ -497,9 +497,9 @@ def test_the_controller_round_leaves_the_headings_their_share_of_the_budget(monk
     assert 5 <= len(starts) <= 11
 
 
-def test_a_try_that_helps_only_beside_a_later_one_gets_a_second_pass(monkeypatch):
+def test_a_try_that_helps_only_beside_a_later_one_gets_a_second_chance(monkeypatch):
     """Coordinate descent over the controller's settings: a try judged (and not kept)
-    before another was kept is judged again on top of it once the queue is empty."""
+    before another was kept is judged again on top of it, once."""
 
     def cost(c):  # the sheet minimum helps only with the rudder gain, which comes last
         gain = c.get("rudder_gain") == 4.0
@@ -516,7 +516,7 @@ def test_a_try_that_helps_only_beside_a_later_one_gets_a_second_pass(monkeypatch
     best, out, _ = search._controller_round(plan)
     assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
     assert list(out) == [2.0] * judge.n
-    # the second pass tried the three again, each once, and nothing more
+    # the three were tried again on top of it, each once, and nothing more
     on_top = {tuple(sorted(c.items())) for c in judge.seen if c.get("rudder_gain") == 4.0}
     assert len(on_top) == 4
 
@@ -754,9 +754,9 @@ def test_the_controller_tries_run_side_by_side_and_keep_every_setting_that_helps
     best, cost, _ = search._controller_round(plan)
     assert best.controller == {"rudder_gain": 4.0, "sheet_min": 0.5}
     assert list(cost) == [2.0] * _FakeJudge.n
-    # the start and three tries in the first batch; the sheet's again, and the sweep's;
-    # then the second pass, on top of both: the gain of 2 (tried on the plan) and the
-    # sweep's early end (tried before the sheet minimum was kept)
+    # the start and three tries in the first batch; the sheet's again, the sweep's and
+    # the gain of 2 (its second chance, on top of the gain of 4); the sweep's again, on
+    # top of both
     assert judge.batches == 3 and judge.evaluations == 8 * _FakeJudge.n
     assert same not in judge.seen
 

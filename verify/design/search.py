@@ -510,6 +510,8 @@ class Search:
         # last round's pace, it would only carry the search past its budget
         pilot = self.pilot and not self.focused and self.time_left(self.pilot)
         if stale and not pilot:
+            if not self.time_left():  # no round would fit: the pace is not needed (a Kiel
+                return plan  # design ran this past its deadline, 70 s after the sweep's)
             cost, res = self._timed(self.evaluate, plan)  # the pace of the rounds to come
             self._say("start", plan, cost)
         if pilot:
@@ -770,22 +772,19 @@ class Search:
         descent), on every training scenario, several side by side in one batch (see
         `evaluate_side_by_side`; the first batch also evaluates the plan as it came).
         Of a batch, the try that lowers the total cost most (by over MIN_GAIN) is kept;
-        the others that lowered it are tried again, on top of it, in the next batch; the
-        rest wait for a second pass, once the queue is empty, on top of what was kept
-        after them (a setting may help only beside another). A ``margin_cap`` try gives
-        every site its own margin, the widest its headings allow (`layout.Margins`) up to
-        the cap. Returns (plan, cost, results)."""
+        the others that lowered it are tried again, on top of it, in the next batch, and
+        so, once, is every try not kept so far (a setting may help only beside another:
+        on Kiel the sweep's early end cost more on the controller as it came, 8.41
+        against 8.01, and less on top of the mainsheet minimum, the margins and the bearing
+        away, 0.352 against 0.413); a try not kept on its second chance is dropped. A
+        ``margin_cap`` try gives every site its own margin, the widest its headings allow
+        (`layout.Margins`) up to the cap. Returns (plan, cost, results)."""
         per_batch = max(1, MAX_LANES // self.judge.n)
         queue = list(CONTROLLER_TRIES)
         best, out = plan, None
-        waiting, second_pass = [], False  # (a try not kept, the best it was tried on)
+        waiting, retried = [], []  # tries not kept, awaiting / given their second chance
         until = self.started + self.controller_share * (self.deadline - self.started)
-        while (queue or not second_pass) and (
-            out is None or (self.time_left() and time.monotonic() < until)
-        ):
-            if not queue:  # the second pass: only those tried before something was kept
-                queue, second_pass = [e for e, on in waiting if on is not best], True
-                continue
+        while queue and (out is None or (self.time_left() and time.monotonic() < until)):
             batch = []
             while queue and len(batch) + (out is None) < per_batch:
                 extra = queue.pop(0)
@@ -794,7 +793,6 @@ class Search:
             if not batch and out is not None:
                 break
             trials = [self._with_setting(best, extra) for extra in batch]
-            tried_on = best
             if out is None:
                 start, *outs = self._timed(self.evaluate_side_by_side, [plan, *trials])
                 self._say("start", plan, start[0])
@@ -805,12 +803,18 @@ class Search:
             better = [
                 k for k in np.argsort(totals, kind="stable") if totals[k] < out[0].sum() - MIN_GAIN
             ]
+            waiting += [
+                e
+                for k, e in enumerate(batch)
+                if k not in better and not any(e is r for r in retried)
+            ]
             if better:
                 kept_before = best is not plan
                 self._last_setting = (best, batch[better[0]]) if kept_before else None
                 best, out = trials[better[0]], outs[better[0]]
-                queue = [batch[k] for k in better[1:]] + queue
-            waiting += [(e, tried_on) for k, e in enumerate(batch) if k not in better]
+                retried += waiting
+                queue = [batch[k] for k in better[1:]] + waiting + queue
+                waiting = []
             kept = f"kept {_setting(batch[better[0]])}" if better else "none better"
             # each try's score, so that design.json says what lost and by how much
             tries = [

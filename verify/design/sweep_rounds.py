@@ -36,6 +36,7 @@ check runs the likeliest breakages first (`PRECHECK_RUNS`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -143,7 +144,7 @@ class SweepRounds:
         tried: dict[tuple, set] = {}  # move's sites -> their options tried
         while time.monotonic() + self._round_s < deadline:
             t0 = time.monotonic()
-            plan, cost, res, note = self._round(plan, cost, res, tried)
+            plan, cost, res, note = self._round(plan, cost, res, tried, deadline)
             self._round_s = time.monotonic() - t0
             if note is None:
                 break
@@ -203,9 +204,12 @@ class SweepRounds:
             f"{before[1]} -> {after[1]} lost"
         )
 
-    def _round(self, plan: Plan, cost, res, tried):
+    def _round(self, plan: Plan, cost, res, tried, deadline: float = math.inf):
         """One round: (plan, cost, results, what it did), or a note of None when nothing
-        is left to try. A move is a change of the lists of a few sites at once, keyed by
+        is left to try. Past ``deadline`` (time.monotonic()) after its screen or its first
+        checks, it keeps nothing (a round's length is known only once it has run: the
+        first on a Kiel design took 400 s, 5.4 times the run of every run, and the design
+        ended 2 minutes late). A move is a change of the lists of a few sites at once, keyed by
         their indices: one site's, or, after a round that kept nothing, two sites' whose
         cells a failed run spent most of its time in (a cycle between two cells that no
         change of one of them ends)."""
@@ -242,6 +246,8 @@ class SweepRounds:
         if not best:
             self._pairs_next = not pairs
             return plan, cost, res, note + ", none better"
+        if time.monotonic() > deadline:
+            return plan, cost, res, note + "; the deadline came before their check: none kept"
         # the check, in full: each move's best change on the other runs through its sites
         # (those that arrived: it must not break them) and on the failed ones that a
         # shorter screen left running (an arrival or a collision before the screen's
@@ -265,6 +271,8 @@ class SweepRounds:
             later.append((key, choice, by_time[PRECHECK_RUNS:]))
         checked = self._checked(plan, first, cost, stands)
         later = [c for c in later if checked[c[0]][0] < -MIN_GAIN]
+        if later and time.monotonic() > deadline:
+            return plan, cost, res, note + "; the deadline came during their check: none kept"
         dropped = len(best) - len(later)
         effects = []
         for key, (gain, who, c, r) in self._checked(plan, later, cost, checked).items():
