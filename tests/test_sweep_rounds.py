@@ -82,3 +82,17 @@ def test_the_sweep_rounds_mend_a_seeded_defect_and_report_what_the_engine_gives(
     assert not ok
     assert counts.startswith(f"sweep {last} -> {first} of {judge.n} reach"), counts
     assert rounds.keeps(new, new)[0] and rounds.has_base(new)
+
+
+def test_a_sweep_round_past_its_deadline_keeps_nothing(tmp_path):
+    """A round's length is known only once it has run (one on a Kiel design took 5.4
+    times what it was reckoned at, and the design ended 2 minutes late): past its
+    deadline after the screen, it keeps no change and says why. The same round with
+    time for it mends the seeded defect (the test above)."""
+    names, plan, judge, sailor = _defect_on_a_coarse_sweep(tmp_path)
+    plan.fixed = ~np.isin(names, ["D22"])
+    rounds = SweepRounds(judge, sailor=sailor)
+    cost, res = rounds.results(plan)
+    new, new_cost, _, note = rounds._round(plan, cost, res, {}, deadline=time.monotonic())
+    assert "deadline" in note and "none kept" in note, note
+    assert np.array_equal(new.choice, plan.choice) and np.array_equal(new_cost, cost)
