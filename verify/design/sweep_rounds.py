@@ -209,10 +209,10 @@ class SweepRounds:
         is left to try. Past ``deadline`` (time.monotonic()) after its screen or its first
         checks, it keeps nothing (a round's length is known only once it has run: the
         first on a Kiel design took 400 s, 5.4 times the run of every run, and the design
-        ended 2 minutes late). A move is a change of the lists of a few sites at once, keyed by
-        their indices: one site's, or, after a round that kept nothing, two sites' whose
-        cells a failed run spent most of its time in (a cycle between two cells that no
-        change of one of them ends)."""
+        ended 2 minutes late). A move is a change of the lists of a few sites at once,
+        keyed by their indices: one site's, or, after a round that kept nothing, two
+        sites' whose cells a failed run spent most of its time in (a cycle between two
+        cells that no change of one of them ends)."""
         failed = res["outcome"] != "reached"
         if not failed.any():
             return plan, cost, res, None
