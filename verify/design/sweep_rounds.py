@@ -36,7 +36,6 @@ check runs the likeliest breakages first (`PRECHECK_RUNS`).
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -204,7 +203,7 @@ class SweepRounds:
             f"{before[1]} -> {after[1]} lost"
         )
 
-    def _round(self, plan: Plan, cost, res, tried, deadline: float = math.inf):
+    def _round(self, plan: Plan, cost, res, tried, deadline: float):
         """One round: (plan, cost, results, what it did), or a note of None when nothing
         is left to try. Past ``deadline`` (time.monotonic()) after its screen or its first
         checks, it keeps nothing (a round's length is known only once it has run: the
