@@ -31,7 +31,7 @@ EXE = str(Path(sys.executable).with_name("sailverify"))
 
 
 def plain_counts(folder: Path, run: int = 20_000):
-    d = pd.read_parquet(folder / "scenarios", columns=["scenario_id", "outcome"])
+    d = pd.read_parquet(folder / "scenarios", columns=["scenario_id", "outcome", "boat_steps"])
     hit = (d.sort_values("scenario_id")["outcome"] == "collision").to_numpy()
     first, tenth = [], []
     for start in range(0, len(hit) - run + 1, run):
@@ -39,7 +39,7 @@ def plain_counts(folder: Path, run: int = 20_000):
         first.append(at[0] if len(at) else math.inf)
         tenth.append(at[9] if len(at) >= 10 else math.inf)
     k, n = int(hit.sum()), len(hit)
-    return first, tenth, k, n
+    return first, tenth, k, n, float(d["boat_steps"].mean())
 
 
 def main() -> None:
@@ -54,7 +54,7 @@ def main() -> None:
     ap.add_argument("--only", default="falsify,is,splitting", help="which tools, comma-separated")
     a = ap.parse_args()
     only = set(a.only.split(","))
-    first, tenth, k, n = plain_counts(a.plain)
+    first, tenth, k, n, plain_steps = plain_counts(a.plain)
     p = k / n
     lo, hi = clopper_pearson(k, n)
     falsified, estimates, split = [], [], []
@@ -80,25 +80,30 @@ def main() -> None:
                 {"falsify": falsified, "is": estimates, "splitting": split}[tool].append(record)
     print(f"plain Monte Carlo: {k} collisions in {n} scenarios: {p:.2e} [{lo:.2e}, {hi:.2e}]\n")
     if falsified:
-        _falsify_table(first, tenth, falsified)
+        _falsify_table(first, tenth, falsified, plain_steps)
     for name, rows in (("importance sampling", estimates), ("splitting", split)):
         if rows:
             _estimate_table(name, rows, p)
 
 
-def _falsify_table(first, tenth, falsified) -> None:
+def _falsify_table(first, tenth, falsified, plain_steps: float) -> None:
+    """Scenarios to the first and tenth collision; falsify's in scenarios' worth of
+    boat-steps (its branches continue their parents' runs), at the plain runs' mean."""
     med = lambda v: float(np.median([x if x is not None else math.inf for x in v]))  # noqa: E731
+    worth = lambda r, k: (  # noqa: E731
+        None if r[k] is None else round(r[k] / plain_steps)
+    )
     print("| | scenarios to the first collision | to the tenth |")
     print("|---|---|---|")
     print(
         f"| plain Monte Carlo (median of {len(first)} runs of 20,000) | {med(first):.0f} "
         f"| {med(tenth):.0f} |"
     )
-    f1 = [r["first_failure_after"] for r in falsified]
-    f10 = [r["tenth_failure_after"] for r in falsified]
+    f1 = [worth(r, "first_failure_after_steps") for r in falsified]
+    f10 = [worth(r, "tenth_failure_after_steps") for r in falsified]
     print(
-        f"| falsify (median of {len(falsified)} seeds; each: {f1}, {f10}) | {med(f1):.0f} "
-        f"| {med(f10):.0f} |"
+        f"| falsify (scenarios' worth of boat-steps; median of {len(falsified)} seeds; each: "
+        f"{f1}, {f10}) | {med(f1):.0f} | {med(f10):.0f} |"
     )
     print(f"| ratio | {med(first) / med(f1):.1f} | {med(tenth) / med(f10):.1f} |\n")
     again = sum(bool(r.get("reproduced")) for r in falsified if r["failures"])

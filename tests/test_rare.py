@@ -177,3 +177,48 @@ def test_a_splice_off_the_noise_blocks_or_without_its_id_is_refused(
     code, _, err = run_cli(["run", c, "--out", tmp_path / "r", "--quiet"], capsys)
     assert code == 2 and err.count("\n") == 1 and field in err, err
     assert not (tmp_path / "r").exists()
+
+
+def test_a_branch_continued_from_its_parents_state_is_its_scenario_run_from_the_start(
+    tmp_path,
+):
+    """Falsification's branches continue from their parent's saved state: the row of a
+    branch so continued is, to the last digit, the row of its explicit scenario (noise
+    spliced at the branch's time) run from the start by the campaign's own engine, for
+    what it simulated after the branch only; continued from one block too late (the
+    seeded mistake) it is not; stopped early, it ends in a timeout there."""
+    from verify.engine.runner import ChunkEngine
+    from verify.rare.branches import Resume
+    from verify.rare.falsify import Search, splice_columns
+
+    campaign = load_campaign(tiny_campaign(tmp_path / "in"))
+    search = Search(campaign, 8, 5000)
+    rng = np.random.default_rng(3)
+    u = rng.random((8, search.space.size))
+    ids = search.fresh_ids(8)
+    table, _, blocks, _ = search.scored(u, ids, "any")
+    lane = int(np.argmax(table["end_time_s"].to_numpy()))  # the longest run
+    at = int(table["end_time_s"].iloc[lane] // 10.0) // 2  # a block half way through it
+    assert at >= 3
+    chain = ((0.0, int(ids[lane])), (at * 10.0, 9999))
+    splices = splice_columns([chain], [9999], 2)
+    state = blocks.state(lane, at - 1)
+
+    def continued(block, stop=None):
+        t, _, _, cost = search.scored(
+            u[[lane]], [9999], "any", splices, [Resume(state, block, stop)]
+        )
+        return t.iloc[0], cost[0] * search.unit
+
+    cols = {**search.space.columns(u[[lane]], [9999]), **splices}
+    whole, _, info = ChunkEngine(campaign, search.cm, 8).run(np.arange(1), cols=cols)
+    whole = whole.to_pandas().iloc[0]
+    same = [c for c in whole.index if not c.startswith("noise_splice")]
+    row, steps = continued(at)
+    pd.testing.assert_series_equal(row[same], whole[same], check_names=False)
+    assert steps == info["boat_steps"] - at * campaign.block_steps
+    late, _ = continued(at + 1)
+    assert (late[same] != whole[same]).any()
+    if whole["end_time_s"] > (at + 2) * 10.0:
+        stopped, _ = continued(at, stop=at + 2)
+        assert stopped["outcome"] == "timeout" and stopped["end_time_s"] == (at + 2) * 10.0

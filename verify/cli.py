@@ -458,7 +458,8 @@ def compare_command(dir_a: Path, dir_b: Path, out: Path | None, unpaired: bool, 
     type=int,
     default=4096,
     show_default=True,
-    help="Scenarios to simulate in the search.",
+    help="Scenarios to simulate in the search, counted in boat-steps (a scenario's worth: "
+    "the mean run of the campaign); a branch continued from its parent counts what it adds.",
 )
 @click.option("--seed", type=click.IntRange(min=0, max=100), default=0, show_default=True)
 @click.option(
@@ -486,7 +487,7 @@ def falsify_command(campaign_file: Path, out: Path, budget: int, seed: int, prop
         campaign, out, budget, seed, prop, quiet, log=lambda m: click.echo(m, err=True)
     )
     click.echo(
-        f"falsify: {record['failures']} failures in {record['simulated']} scenarios"
+        f"falsify: {record['failures']} failures in {record['simulated']:.0f} scenarios' worth"
         + (f", the first after {record['first_failure_after']}" if record["failures"] else "")
         + f"; see {out}/failures.md"
     )

@@ -78,7 +78,7 @@ def estimate(
         raise InputError(COMMAND_LINE, "--property", f"one of {', '.join(PROPERTIES)}")
     out = Path(out)
     batch = min(campaign.chunk_size, 256, budget)
-    search = Search(campaign, batch, ID_BASE + 500_000_000 + seed * 10_000_000)
+    search = Search(campaign, batch, ID_BASE + 500_000_000 + seed * 10_000_000, branches=False)
     rng = np.random.default_rng(seed)
     q = ProductBeta.uniform(search.space.size)
     rounds, t0 = [], time.perf_counter()
@@ -90,7 +90,7 @@ def estimate(
     # 1. adaptation: each round refits only the dimensions along which its elite differs
     # from the proposal it was drawn from (once in, a dimension stays in)
     active = np.zeros(search.space.size, bool)
-    while search.simulated + batch <= ADAPT_SHARE * budget and len(rounds) < MAX_ROUNDS:
+    while search.started + batch <= ADAPT_SHARE * budget and len(rounds) < MAX_ROUNDS:
         current = q
         u, rho = draw(lambda n, q=current: q.sample(rng, n), batch)
         level = max(float(np.quantile(rho, LEVEL)), 0.0)
@@ -98,13 +98,13 @@ def estimate(
         active |= relevant(u, below, q)
         w = np.exp(-q.log_density(u[below]))  # p / q, with p = 1
         rounds.append(
-            {"simulated": search.simulated, "level_m": level, "failures": int((rho < 0).sum())}
+            {"simulated": search.started, "level_m": level, "failures": int((rho < 0).sum())}
         )
-        log(f"estimate: adapting, {search.simulated} scenarios, level {level:.1f} m")
+        log(f"estimate: adapting, {search.started} scenarios, level {level:.1f} m")
         q = q.fitted(u[below], w, active, cap=CAP)
         if level == 0.0:
             break
-    adapt = search.simulated
+    adapt = search.started
 
     # 2. estimation, on fresh scenarios from the defensive mixture
     n_est = budget - adapt
@@ -119,7 +119,7 @@ def estimate(
         u, rho = draw(mixture, n)
         us.append(u)
         fails.append(rho < 0)
-        log(f"estimate: sampling, {search.simulated} of {budget} scenarios")
+        log(f"estimate: sampling, {search.started} of {budget} scenarios")
     u, fail = np.concatenate(us), np.concatenate(fails)
     w = np.exp(-_mixture_log_density(q, u))
     terms = fail * w
@@ -144,7 +144,7 @@ def estimate(
         "upper": max(p_hat + z * se, counted[1]),
         "failures_sampled": int(fail.sum()),
         "effective_sample_size": ess,
-        "simulated": search.simulated,
+        "simulated": search.started,
         "adaptation_scenarios": adapt,
         "estimation_scenarios": len(terms),
         "plain_mc_for_same_relative_error": (
