@@ -363,7 +363,7 @@ def _markdown(failures: pd.DataFrame, record: dict) -> str:
         f"# {record['failures']} failures in {record['simulated']:.0f} scenarios' worth "
         f"simulated ({record['runs']} runs)",
         "",
-        f"First after {record['first_failure_after']} scenarios"
+        f"First after {record['first_failure_after']} scenarios' worth"
         + (
             f", the tenth after {record['tenth_failure_after']}"
             if record["tenth_failure_after"]
