@@ -216,9 +216,9 @@ def test_a_branch_continued_from_its_parents_state_is_its_scenario_run_from_the_
     same = [c for c in whole.index if not c.startswith("noise_splice")]
     row, steps = continued(at)
     pd.testing.assert_series_equal(row[same], whole[same], check_names=False)
-    assert steps == info["boat_steps"] - at * campaign.block_steps
+    assert steps == pytest.approx(info["boat_steps"] - at * campaign.block_steps)
     late, _ = continued(at + 1)
     assert (late[same] != whole[same]).any()
-    if whole["end_time_s"] > (at + 2) * 10.0:
-        stopped, _ = continued(at, stop=at + 2)
-        assert stopped["outcome"] == "timeout" and stopped["end_time_s"] == (at + 2) * 10.0
+    assert whole["end_time_s"] > (at + 2) * 10.0  # half way plus 20 s: still sailing
+    stopped, _ = continued(at, stop=at + 2)
+    assert stopped["outcome"] == "timeout" and stopped["end_time_s"] == (at + 2) * 10.0
