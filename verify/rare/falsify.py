@@ -81,7 +81,6 @@ class Search:
         self.runs = BlockRuns(campaign, self.cm, batch) if branches else None
         self.engine = None if branches else ChunkEngine(campaign, self.cm, batch)
         self.steps = 0
-        self.batch = batch
         self.unit = None  # boat-steps of a mean run of the campaign's distribution
         self.started = 0  # runs begun (fresh or continued)
         self.next_id = first_id
@@ -132,11 +131,6 @@ class Candidate:
     closest_s: float
     to_land: bool = True
     states: dict = field(default_factory=dict)
-
-    @property
-    def lineage(self) -> int:
-        """The id its noise begins with: branches of one run share it."""
-        return self.chain[0][1]
 
     def branch(self, at_s: float, new_id: int) -> tuple[tuple[float, int], ...]:
         """The noise of a branch: this one's until ``at_s``, fresh (``new_id``) after."""
@@ -239,11 +233,10 @@ def falsify(campaign, out, budget: int, seed: int = 0, prop: str = "any", quiet=
         table, rho, blocks, cost = search.scored(
             u, ids, prop, splice_columns(chains, ids, SPLICES), resume
         )
-        land = (prop == "collision") | (
-            table["min_clearance_m"].to_numpy() - campaign.mission.hull_margin_m <= rho + 1e-9
-        )
+        clearance = score(table, "collision", campaign.mission.hull_margin_m)
+        land = (prop == "collision") | (clearance <= rho + 1e-9)
         for j in range(n):
-            line = chains[j][0][1]
+            line = chains[j][0][1]  # the lineage: the id its noise begins with
             if rho[j] < 0:
                 failing += 1
                 if line not in found or rho[j] < found[line]["search_score_m"]:
