@@ -11,10 +11,15 @@ Runs one block of the campaign's scenarios on one device (one core) under
 * from the optimized HLO (dumped to a temporary folder), the number of fused loops and
   copies in the step loop's body, and its element-wise operations counted inside every
   fusion (an operation fused into two loops counts twice) by the model function whose
-  source line made them.
+  source line made them;
+* the C library functions that the segment's compiled loops call (``nm``, where
+  binutils is installed): each is called once per lane, outside the vector code
+  (``fmodf`` is the floored remainder of `model.angles.wrap_pi`).
 
-Not a test; the machine's rate varies by a third from minute to minute, so compare the
-shares, not the absolute times, between runs.
+``--time N`` instead times N segments of the run's shape without the profiler (whose
+trace events cost time of their own at every thunk). Not a test; the machine's rate varies
+by a third from minute to minute, so compare the shares, not the absolute times, between
+runs.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import json
 import os
 import re
 import shutil
+import subprocess
 import sys
 import tempfile
 from collections import Counter, defaultdict
@@ -48,7 +54,46 @@ def parse():
     ap.add_argument("campaign", nargs="?", default=str(ROOT / "campaigns/brest_gulf/campaign.toml"))
     ap.add_argument("--lanes", type=int, default=512, help="scenarios side by side")
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument(
+        "--time",
+        type=int,
+        metavar="N",
+        help="no profiler: time N segments shaped as `run`'s (30 blocks, each lane on its own "
+        "clock) and print the best and the median (the trace events cost time of their own)",
+    )
     return ap.parse_args()
+
+
+def time_segments(campaign_path: str, lanes: int, reps: int) -> None:
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from verify.engine import simulate as E
+    from verify.engine.campaign import load_campaign
+    from verify.missions.mission import compile_mission
+
+    campaign = load_campaign(Path(campaign_path), scenarios=lanes, chunk_size=lanes)
+    cm = compile_mission(campaign.mission)
+    ctx = E.make_context(cm, campaign.dt_s, 10**9)
+    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(lanes), lanes)
+    carry = E.init_carry(start, params, ctx, padding)
+    blocks = E.BLOCKS_PER_SEGMENT
+
+    def first(r):
+        return jnp.full((lanes,), r * blocks, jnp.int32)
+
+    exe = E.make_segment(campaign.block_steps).lower(carry, keys, params, ctx, first(0)).compile()
+    took = []
+    for r in range(reps + 1):  # the first warms up
+        t0 = time.perf_counter()
+        carry, _ = exe(carry, keys, params, ctx, first(r))
+        jax.block_until_ready(carry)
+        took.append((time.perf_counter() - t0) / (blocks * campaign.block_steps) * 1e6)
+    best, median = min(took[1:]), float(np.median(took[1:]))
+    print(f"{lanes} lanes, one device: best {best:.1f} us a step, median {median:.1f}")
 
 
 def profile(campaign_path: str, lanes: int) -> tuple[dict, dict, int]:
@@ -146,8 +191,20 @@ def _direct(lines) -> Counter:
     return Counter(m.group(1) for m in found if m)
 
 
+def library_calls() -> Counter:
+    """{C library function: how many of the segment's compiled loops call it}."""
+    found = Counter()
+    nm = shutil.which("nm")
+    for obj in Path(DUMP).glob("*jit_segment*.o") if nm else ():
+        out = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True).stdout
+        found.update(w.split()[-1] for w in out.splitlines() if w.strip())
+    return found
+
+
 def main():
     args = parse()
+    if args.time:
+        return time_segments(args.campaign, args.lanes, args.time)
     total, calls, steps = profile(args.campaign, args.lanes)
     per_step = {k: v / steps for k, v in total.items() if calls[k] == steps}
     step_us = sum(per_step.values())
@@ -162,6 +219,10 @@ def main():
     print(f"step body: {fusions} fused loops, {copies} copies, {work} operations inside them")
     for (file, func), n in by_func.most_common(args.top):
         print(f"  {n:6d}  {100 * n / work:5.1f} %  {file}:{func}")
+    lib = library_calls()
+    named = [f"{f} ({n} loops)" for f, n in lib.most_common() if not f.startswith("mem")]
+    calls_out = ", ".join(named)
+    print(f"C library calls in the compiled loops: {calls_out or 'none'}")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from model import trig
 from model.angles import wrap_pi
 
 
@@ -64,11 +65,11 @@ def sail(theta, psi, u2, a, p: BoatParams):
     Returns ``(delta_s, f_s, slack)``; ``slack`` is True where the sail flaps (f_s == 0).
     """
     rel = theta - psi
-    gamma = jnp.cos(rel) + jnp.cos(u2)
+    gamma = trig.cos(rel) + trig.cos(u2)
     slack = gamma <= 0.0
-    side = jnp.where(jnp.sin(rel) >= 0.0, 1.0, -1.0)  # sign(0) = +1: see module docstring
+    side = jnp.where(trig.sin(rel) >= 0.0, 1.0, -1.0)  # sign(0) = +1: see module docstring
     delta_s = jnp.where(slack, jnp.pi - rel, side * u2)
-    f_s = jnp.where(slack, 0.0, p.p4 * a * jnp.sin(rel + delta_s))
+    f_s = jnp.where(slack, 0.0, p.p4 * a * trig.sin(rel + delta_s))
     return delta_s, f_s, slack
 
 
@@ -78,15 +79,15 @@ def derivatives(s: BoatState, u1, u2, a, psi, wave, p: BoatParams) -> BoatState:
     ``wave`` is the paper's rand(t): a standard normal draw, scaled here by p11.
     """
     delta_s, f_s, _ = sail(s.theta, psi, u2, a, p)
-    f_r = p.p5 * s.v * jnp.sin(u1)
+    f_r = p.p5 * s.v * trig.sin(u1)
     return BoatState(
-        x=s.v * jnp.cos(s.theta) + p.p1 * a * jnp.cos(psi),
-        y=s.v * jnp.sin(s.theta) + p.p1 * a * jnp.sin(psi),
+        x=s.v * trig.cos(s.theta) + p.p1 * a * trig.cos(psi),
+        y=s.v * trig.sin(s.theta) + p.p1 * a * trig.sin(psi),
         theta=s.omega,
-        v=(f_s * jnp.sin(delta_s) - f_r * jnp.sin(u1) - p.p2 * s.v) / p.p9,
+        v=(f_s * trig.sin(delta_s) - f_r * trig.sin(u1) - p.p2 * s.v) / p.p9,
         omega=(
-            f_s * (p.p6 - p.p7 * jnp.cos(delta_s))
-            - p.p8 * f_r * jnp.cos(u1)
+            f_s * (p.p6 - p.p7 * trig.cos(delta_s))
+            - p.p8 * f_r * trig.cos(u1)
             - p.p3 * s.omega
             + p.p11 * wave
         )

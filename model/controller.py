@@ -155,6 +155,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from model import trig
 from model.angles import deg_to_rad, wrap_pi
 
 WAIT, SWEEP, TRY, REF = 0, 1, 2, 3  # sail search phases
@@ -655,8 +656,8 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     reckoning = (cp.dead_reckon > 0.0) & ~fix & (cs.site >= 0)
     measured = jnp.isfinite(cs.best_speed) & (cs.best_speed > 0.0)
     run = jnp.where(r.compass_ok, jnp.where(measured, cs.best_speed, cs.fast) * dt, 0.0)
-    px = jnp.where(reckoning, cs.dr_x + run * jnp.cos(r.compass), gx).astype(cs.dr_x.dtype)
-    py = jnp.where(reckoning, cs.dr_y + run * jnp.sin(r.compass), gy).astype(cs.dr_y.dtype)
+    px = jnp.where(reckoning, cs.dr_x + run * trig.cos(r.compass), gx).astype(cs.dr_x.dtype)
+    py = jnp.where(reckoning, cs.dr_y + run * trig.sin(r.compass), gy).astype(cs.dr_y.dtype)
     located = fix | reckoning
 
     # 1-2. Site lookup, with hysteresis.
@@ -677,7 +678,7 @@ def controller_step(cs: ControllerState, r, lookup: Lookup, cp: ControllerParams
     dx, dy = gx - cs.check_x, gy - cs.check_y
     along = dx * lookup.east[old_at, cs.heading_idx] + dy * lookup.north[old_at, cs.heading_idx]
     dist = jnp.sqrt(dx * dx + dy * dy)
-    missed = (along < dist * jnp.cos(cp.check_tol)) | (dist == 0.0)
+    missed = (along < dist * trig.cos(cp.check_tol)) | (dist == 0.0)
     # ... or on course but slow: far below what the boat made on its best recent heading
     missed = missed | (along < cp.check_slow * cs.fast * cp.check_window)
     # stall check: every stall_window of GPS time, a boat that moved less than

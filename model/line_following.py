@@ -60,6 +60,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from model import trig
 from model.angles import wrap_pi
 from model.controller import WAIT, Commands, ControllerOutput, nearest_site
 from model.sensors import Readings, VaneReading
@@ -130,7 +131,7 @@ def line_init(like) -> LineState:
 def sail_law(psi, theta_bar, lp: LineParams):
     """The mainsheet u2 (rad) for the wind's toward-angle psi and the heading theta_bar."""
     k = jnp.log(jnp.pi / (2.0 * lp.sail_beta)) / jnp.log(2.0)
-    law = 0.5 * jnp.pi * (0.5 * (jnp.cos(psi - theta_bar) + 1.0)) ** k
+    law = 0.5 * jnp.pi * (0.5 * (trig.cos(psi - theta_bar) + 1.0)) ** k
     return jnp.minimum(law, lp.sheet_max)
 
 
@@ -157,9 +158,9 @@ def line_step(ls: LineState, r: Readings, v: VaneReading, route: Route, lp: Line
     outside = fixed & (jnp.abs(e) > 0.5 * lp.corridor)
     phi = jnp.arctan2(uy, ux)
     nominal = phi - (2.0 * lp.gamma_inf / jnp.pi) * jnp.arctan(e / lp.corridor)
-    cz = jnp.cos(lp.close_hauled)
-    beat = (jnp.cos(psi - nominal) + cz < 0.0) | (
-        (jnp.abs(e) < lp.corridor) & (jnp.cos(psi - phi) + cz < 0.0)
+    cz = trig.cos(lp.close_hauled)
+    beat = (trig.cos(psi - nominal) + cz < 0.0) | (
+        (jnp.abs(e) < lp.corridor) & (trig.cos(psi - phi) + cz < 0.0)
     )
     # a beat that begins inside the corridor starts on the tack the boat is on
     side = jnp.where(wrap_pi(r.compass - psi - jnp.pi) >= 0.0, -1.0, 1.0)
@@ -168,7 +169,7 @@ def line_step(ls: LineState, r: Readings, v: VaneReading, route: Route, lp: Line
     theta_bar = wrap_pi(jnp.where(beat, jnp.pi + psi - q * lp.close_hauled, nominal))
     d = r.compass - theta_bar
     steer = jnp.where(
-        jnp.cos(d) >= 0.0, lp.rudder_max * jnp.sin(d), lp.rudder_max * jnp.sign(jnp.sin(d))
+        trig.cos(d) >= 0.0, lp.rudder_max * trig.sin(d), lp.rudder_max * jnp.sign(trig.sin(d))
     )
     # a turn whose short way (-d) passes through the wind's eye: a tack, or the long way
     eye = wrap_pi(psi + jnp.pi - r.compass)
