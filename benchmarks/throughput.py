@@ -211,11 +211,18 @@ def main():
         f"reference {ref / 1e3:8.2f} k boat-steps/s (plain Python, one boat)"
         f"   engine / reference = {e['rate'] / ref:,.0f}x"
     )
-    vec = numpy_rate()
-    print(
-        f"numpy     {vec / 1e6:8.2f} M boat-steps/s (the same step on [4096] numpy arrays)"
-        f"   engine / numpy = {e['rate'] / vec:.1f}x"
-    )
+    try:
+        vec = numpy_rate()
+    except ValueError as err:
+        # the port swaps jax.numpy for numpy and vectorizes the per-boat functions by hand;
+        # the controller's later per-boat indexing (shore guards, keeping a heading) is
+        # inline in controller_step and does not broadcast over [4096] boats
+        print(f"numpy     not run: the numpy port lags the controller ({err})")
+    else:
+        print(
+            f"numpy     {vec / 1e6:8.2f} M boat-steps/s (the same step on [4096] numpy arrays)"
+            f"   engine / numpy = {e['rate'] / vec:.1f}x"
+        )
     if args.memory:
         for n in (2048, 8192):
             print(
