@@ -64,13 +64,9 @@ def parse():
     return ap.parse_args()
 
 
-def time_segments(campaign_path: str, lanes: int, reps: int) -> None:
-    import time
-
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
+def _lanes(campaign_path: str, lanes: int):
+    """(campaign, carry, keys, params, context) of the campaign's first ``lanes`` scenarios
+    side by side, at their start."""
     from verify.engine import simulate as E
     from verify.engine.campaign import load_campaign
     from verify.missions.mission import compile_mission
@@ -79,7 +75,19 @@ def time_segments(campaign_path: str, lanes: int, reps: int) -> None:
     cm = compile_mission(campaign.mission)
     ctx = E.make_context(cm, campaign.dt_s, 10**9)
     keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(lanes), lanes)
-    carry = E.init_carry(start, params, ctx, padding)
+    return campaign, E.init_carry(start, params, ctx, padding), keys, params, ctx
+
+
+def time_segments(campaign_path: str, lanes: int, reps: int) -> None:
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from verify.engine import simulate as E
+
+    campaign, carry, keys, params, ctx = _lanes(campaign_path, lanes)
     blocks = E.BLOCKS_PER_SEGMENT
 
     def first(r):
@@ -101,15 +109,9 @@ def profile(campaign_path: str, lanes: int) -> tuple[dict, dict, int]:
     import jax
 
     from verify.engine import simulate as E
-    from verify.engine.campaign import load_campaign
-    from verify.missions.mission import compile_mission
 
-    campaign = load_campaign(Path(campaign_path), scenarios=lanes, chunk_size=lanes)
-    cm = compile_mission(campaign.mission)
-    ctx = E.make_context(cm, campaign.dt_s, 10**9)
+    campaign, carry, keys, params, ctx = _lanes(campaign_path, lanes)
     segment = E.make_segment(campaign.block_steps, 1)
-    keys, params, start, padding, _ = E.prepare_batch(campaign, cm, range(lanes), lanes)
-    carry = E.init_carry(start, params, ctx, padding)
     exe = segment.lower(carry, keys, params, ctx, 0).compile()
     carry, _ = exe(carry, keys, params, ctx, 0)
     jax.block_until_ready(carry)
